@@ -1,0 +1,177 @@
+//! Criterion benchmarks of the learning core against a plain-loop baseline of the same
+//! arithmetic (fixed arrays, no abstractions), measured in the same run.
+//!
+//! Targets: forward pass and training step within 1.3× of the baseline; a full retrain on
+//! 180 events to the paper's stop rule fast enough for 60 users a second on one core.
+
+#![expect(
+    clippy::needless_range_loop,
+    clippy::unwrap_used,
+    reason = "the baseline is deliberately plain index loops; benches may panic on bad fixtures"
+)]
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tactician::learn::network::{Policy, Sample};
+use tactician::learn::split::split;
+use tactician::learn::trainer::{Hyperparams, train};
+use tactician::sim::subjects::{PANEL, run_protocol};
+
+/// The network's parameters as bare arrays, for the baseline.
+struct Plain {
+    w1: [[f64; 3]; 4],
+    b1: [f64; 4],
+    w2: [[f64; 4]; 2],
+    b2: [f64; 2],
+}
+
+impl Plain {
+    fn from(p: &Policy) -> Self {
+        let v = p.to_vec();
+        let mut out = Plain {
+            w1: [[0.0; 3]; 4],
+            b1: [0.0; 4],
+            w2: [[0.0; 4]; 2],
+            b2: [0.0; 2],
+        };
+        for k in 0..4 {
+            for i in 0..3 {
+                out.w1[k][i] = v[k * 3 + i];
+            }
+            out.b1[k] = v[12 + k];
+        }
+        for a in 0..2 {
+            for k in 0..4 {
+                out.w2[a][k] = v[16 + a * 4 + k];
+            }
+            out.b2[a] = v[24 + a];
+        }
+        out
+    }
+
+    fn forward(&self, x: &[f64; 3]) -> [f64; 2] {
+        let mut h = [0.0; 4];
+        for k in 0..4 {
+            h[k] = self.b1[k] + self.w1[k][0] * x[0] + self.w1[k][1] * x[1] + self.w1[k][2] * x[2];
+        }
+        let mut y = [0.0; 2];
+        for a in 0..2 {
+            let z = self.b2[a]
+                + self.w2[a][0] * h[0]
+                + self.w2[a][1] * h[1]
+                + self.w2[a][2] * h[2]
+                + self.w2[a][3] * h[3];
+            y[a] = 1.0 / (1.0 + (-z).exp());
+        }
+        y
+    }
+
+    fn step(&mut self, batch: &[Sample], rate: f64) {
+        let mut gw1 = [[0.0; 3]; 4];
+        let mut gb1 = [0.0; 4];
+        let mut gw2 = [[0.0; 4]; 2];
+        let mut gb2 = [0.0; 2];
+        let scale = 1.0 / batch.len() as f64;
+        for s in batch {
+            let mut h = [0.0; 4];
+            for k in 0..4 {
+                h[k] = self.b1[k]
+                    + self.w1[k][0] * s.x[0]
+                    + self.w1[k][1] * s.x[1]
+                    + self.w1[k][2] * s.x[2];
+            }
+            let a = s.arm;
+            let z = self.b2[a]
+                + self.w2[a][0] * h[0]
+                + self.w2[a][1] * h[1]
+                + self.w2[a][2] * h[2]
+                + self.w2[a][3] * h[3];
+            let y = 1.0 / (1.0 + (-z).exp());
+            let dz = s.reward * y * (1.0 - y) * scale;
+            gb2[a] += dz;
+            for k in 0..4 {
+                gw2[a][k] += dz * h[k];
+                let dh = dz * self.w2[a][k];
+                gb1[k] += dh;
+                for i in 0..3 {
+                    gw1[k][i] += dh * s.x[i];
+                }
+            }
+        }
+        for k in 0..4 {
+            for i in 0..3 {
+                self.w1[k][i] += rate * gw1[k][i];
+            }
+            self.b1[k] += rate * gb1[k];
+        }
+        for a in 0..2 {
+            for k in 0..4 {
+                self.w2[a][k] += rate * gw2[a][k];
+            }
+            self.b2[a] += rate * gb2[a];
+        }
+    }
+}
+
+fn batch() -> Vec<Sample> {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let session = run_protocol(&PANEL[0], &mut rng);
+    session.feedback[..32]
+        .iter()
+        .map(|(_, f)| Sample {
+            x: f.context.normalised(),
+            arm: f.action.index(),
+            reward: f.reward.value(),
+        })
+        .collect()
+}
+
+fn forward(c: &mut Criterion) {
+    let policy = Policy::init(&mut ChaCha8Rng::seed_from_u64(1));
+    let plain = Plain::from(&policy);
+    let x = [0.25, 0.6, 0.5];
+    let mut g = c.benchmark_group("forward");
+    g.bench_function("plain_loop", |b| b.iter(|| plain.forward(black_box(&x))));
+    g.bench_function("policy", |b| b.iter(|| policy.forward(black_box(&x))));
+    g.finish();
+}
+
+fn training_step(c: &mut Criterion) {
+    let samples = batch();
+    let start = Policy::init(&mut ChaCha8Rng::seed_from_u64(1));
+    let mut g = c.benchmark_group("training_step_batch32");
+    let mut plain = Plain::from(&start);
+    g.bench_function("plain_loop", |b| {
+        b.iter(|| plain.step(black_box(&samples), 0.1))
+    });
+    let mut policy = start;
+    g.bench_function("policy", |b| {
+        b.iter(|| {
+            let grad = policy.gradient(black_box(&samples));
+            policy.ascend(&grad, 0.1);
+        })
+    });
+    g.finish();
+}
+
+fn full_retrain(c: &mut Criterion) {
+    let hp = Hyperparams::default().validate().unwrap();
+    let mut g = c.benchmark_group("full_retrain_180_events");
+    g.sample_size(30);
+    for (i, subject) in PANEL[..3].iter().enumerate() {
+        let session = run_protocol(subject, &mut ChaCha8Rng::seed_from_u64(i as u64));
+        let (t, v) = split(&session.feedback, 0.2, |(id, _)| id.as_bytes().to_vec());
+        let t: Vec<_> = t.into_iter().map(|(_, f)| f).collect();
+        let v: Vec<_> = v.into_iter().map(|(_, f)| f).collect();
+        g.bench_function(subject.name, |b| {
+            b.iter(|| train(black_box(&t), &v, &hp, 3).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, forward, training_step, full_retrain);
+criterion_main!(benches);

@@ -1,0 +1,203 @@
+//! The consistency gate (SPEC §3): whether a user's candidate model may be published.
+//!
+//! The steps run in order and the first failure is the verdict; later steps are skipped. In
+//! particular the trainer is only called once the data has passed steps 1 and 2.
+
+use serde::{Deserialize, Serialize};
+
+use super::consistency::Consistency;
+use super::trainer::{TrainError, Trained};
+
+/// The gate's thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GateSettings {
+    /// Feedback events needed before anything is judged (20).
+    pub min_events: u64,
+    /// Same-context pairs needed before consistency is judged (10).
+    pub min_pairs: u64,
+    /// Consistency ratio needed to train at all (0.6).
+    pub min_consistency: f64,
+    /// Candidate validation accuracy needed to publish (0.7).
+    pub min_validation_accuracy: f64,
+}
+
+impl Default for GateSettings {
+    fn default() -> Self {
+        Self {
+            min_events: 20,
+            min_pairs: 10,
+            min_consistency: 0.6,
+            min_validation_accuracy: 0.7,
+        }
+    }
+}
+
+/// The gate's verdict.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// Not enough data yet (step 1).
+    Collecting,
+    /// Inconsistent feedback (step 2) or a candidate that validated poorly (step 3).
+    Gated,
+    /// The candidate may be published.
+    Passed,
+}
+
+/// A verdict with a reason for every step that was evaluated, and the candidate if trained.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GateOutcome {
+    /// The verdict.
+    pub verdict: Verdict,
+    /// One line per evaluated step, in order; the last one explains a failure.
+    pub reasons: Vec<String>,
+    /// The trained candidate (present after step 3 ran, passing or not).
+    pub candidate: Option<Trained>,
+}
+
+/// Runs the gate: `train` is called only when steps 1 and 2 pass.
+pub fn evaluate(
+    feedback_events: u64,
+    consistency: Consistency,
+    settings: &GateSettings,
+    train: impl FnOnce() -> Result<Trained, TrainError>,
+) -> GateOutcome {
+    let mut reasons = Vec::with_capacity(3);
+    let stop = |verdict, reasons| GateOutcome {
+        verdict,
+        reasons,
+        candidate: None,
+    };
+
+    let enough = feedback_events >= settings.min_events && consistency.pairs >= settings.min_pairs;
+    reasons.push(format!(
+        "{feedback_events} feedback events (min_events {}) and {} same-context pairs (min_pairs {})",
+        settings.min_events, consistency.pairs, settings.min_pairs
+    ));
+    if !enough {
+        return stop(Verdict::Collecting, reasons);
+    }
+
+    let ratio = consistency.ratio().unwrap_or(0.0);
+    let consistent = ratio >= settings.min_consistency;
+    reasons.push(format!(
+        "consistency ratio {ratio:.3} {} min_consistency {}",
+        if consistent { ">=" } else { "<" },
+        settings.min_consistency
+    ));
+    if !consistent {
+        return stop(Verdict::Gated, reasons);
+    }
+
+    match train() {
+        Err(e) => {
+            reasons.push(format!("candidate could not be trained: {e}"));
+            stop(Verdict::Gated, reasons)
+        }
+        Ok(candidate) => {
+            let accuracy = candidate.report.validation_accuracy;
+            let passed = accuracy >= settings.min_validation_accuracy;
+            reasons.push(format!(
+                "candidate validation accuracy {accuracy:.3} {} min_validation_accuracy {}",
+                if passed { ">=" } else { "<" },
+                settings.min_validation_accuracy
+            ));
+            GateOutcome {
+                verdict: if passed {
+                    Verdict::Passed
+                } else {
+                    Verdict::Gated
+                },
+                reasons,
+                candidate: Some(candidate),
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::network::Policy;
+    use crate::learn::trainer::{StopReason, TrainingReport};
+    use std::cell::Cell;
+
+    fn candidate(validation_accuracy: f64) -> Result<Trained, TrainError> {
+        Ok(Trained {
+            policy: Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap(),
+            report: TrainingReport {
+                steps: 1000,
+                stop_reason: StopReason::Converged,
+                curve: Vec::new(),
+                train_accuracy: validation_accuracy,
+                validation_accuracy,
+                objective: 1.0,
+            },
+        })
+    }
+
+    fn counts(pairs: u64, consistent_pairs: u64) -> Consistency {
+        Consistency {
+            pairs,
+            consistent_pairs,
+        }
+    }
+
+    #[test]
+    fn too_few_events_or_pairs_is_collecting_and_trains_nothing() {
+        let trained = Cell::new(false);
+        let s = GateSettings::default();
+        let o = evaluate(19, counts(50, 50), &s, || {
+            trained.set(true);
+            candidate(1.0)
+        });
+        assert_eq!(o.verdict, Verdict::Collecting);
+        let o2 = evaluate(100, counts(9, 9), &s, || {
+            trained.set(true);
+            candidate(1.0)
+        });
+        assert_eq!(o2.verdict, Verdict::Collecting);
+        assert!(!trained.get());
+        assert_eq!(o.reasons.len(), 1);
+    }
+
+    #[test]
+    fn inconsistent_feedback_is_gated_before_any_training() {
+        let trained = Cell::new(false);
+        let o = evaluate(180, counts(90, 40), &GateSettings::default(), || {
+            trained.set(true);
+            candidate(1.0)
+        });
+        assert_eq!(o.verdict, Verdict::Gated);
+        assert!(!trained.get(), "the trainer ran for a gated user");
+        assert!(o.candidate.is_none());
+        assert!(
+            o.reasons[1].contains("0.444 < min_consistency 0.6"),
+            "{:?}",
+            o.reasons
+        );
+    }
+
+    #[test]
+    fn a_candidate_below_the_validation_floor_is_gated_but_kept_for_the_record() {
+        let o = evaluate(180, counts(90, 80), &GateSettings::default(), || {
+            candidate(0.69)
+        });
+        assert_eq!(o.verdict, Verdict::Gated);
+        assert!(o.candidate.is_some());
+        assert_eq!(o.reasons.len(), 3);
+        let o = evaluate(180, counts(90, 80), &GateSettings::default(), || {
+            candidate(0.7)
+        });
+        assert_eq!(o.verdict, Verdict::Passed);
+    }
+
+    #[test]
+    fn a_training_error_is_a_gated_verdict_with_its_reason() {
+        let o = evaluate(180, counts(90, 80), &GateSettings::default(), || {
+            Err(TrainError::EmptyValidationSet)
+        });
+        assert_eq!(o.verdict, Verdict::Gated);
+        assert!(o.reasons[2].contains("validation set is empty"));
+    }
+}

@@ -1,0 +1,47 @@
+//! The learning core: plain synchronous Rust with no I/O.
+//!
+//! - [`network`]: the paper's policy network, its forward pass and gradient.
+//! - [`trainer`]: gradient ascent on J(θ) with the paper's stop rule.
+//! - [`split`]: the stable, hash-based validation split.
+//! - [`consistency`]: the consistency ratio of a user's feedback.
+//! - [`gate`]: the consistency gate that decides whether a candidate is published.
+//! - [`evaluation`]: accuracies and the cross-user matrix of the paper's TABLE III.
+
+pub mod consistency;
+pub mod evaluation;
+pub mod gate;
+pub mod network;
+#[cfg(test)]
+mod properties;
+pub mod split;
+pub mod trainer;
+
+use crate::domain::action::{Action, Reward};
+use crate::domain::context::Context;
+
+/// One feedback trial: the car did `action` in `context`, the user answered `reward`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Feedback {
+    /// The traffic context.
+    pub context: Context,
+    /// The action the car took.
+    pub action: Action,
+    /// The user's answer.
+    pub reward: Reward,
+}
+
+impl Feedback {
+    /// The action the user wanted (SPEC §2).
+    pub fn implied_action(&self) -> Action {
+        self.reward.implied_action(self.action)
+    }
+}
+
+/// One demonstration: the user designated `action` in `context` (the test set).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Demonstration {
+    /// The traffic context.
+    pub context: Context,
+    /// The user's own choice.
+    pub action: Action,
+}

@@ -1,0 +1,376 @@
+//! The policy network of the paper: 3 inputs → 4 linear hidden units → 2 sigmoid outputs.
+//!
+//! Output a estimates the probability of positive feedback for arm a. Parameters live in
+//! fixed-size arrays so the forward pass and the gradient compile to straight-line arithmetic.
+
+use rand::{Rng, RngExt};
+use serde::{Deserialize, Serialize};
+
+use crate::domain::action::Action;
+use crate::domain::context::{Context, N_FEATURES};
+
+/// Units in the hidden layer (no activation).
+pub const HIDDEN: usize = 4;
+/// Output units, one per arm.
+pub const ARMS: usize = 2;
+/// Version of the serialised form; bumped when the layout changes.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The trainable parameters θ.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "Stored", into = "Stored")]
+pub struct Policy {
+    w1: [[f64; N_FEATURES]; HIDDEN],
+    b1: [f64; HIDDEN],
+    w2: [[f64; HIDDEN]; ARMS],
+    b2: [f64; ARMS],
+}
+
+/// The network's two outputs for one context.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Scores {
+    /// Estimated probability of positive feedback for a lane change.
+    pub lane_change: f64,
+    /// Estimated probability of positive feedback for keeping the lane.
+    pub lane_keep: f64,
+}
+
+impl Scores {
+    /// The arm with the higher output; a tie goes to `lane_keep`.
+    pub fn decision(&self) -> Action {
+        if self.lane_change > self.lane_keep {
+            Action::LaneChange
+        } else {
+            Action::LaneKeep
+        }
+    }
+}
+
+/// ∂J/∂θ, laid out like [`Policy`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Gradient {
+    w1: [[f64; N_FEATURES]; HIDDEN],
+    b1: [f64; HIDDEN],
+    w2: [[f64; HIDDEN]; ARMS],
+    b2: [f64; ARMS],
+}
+
+/// One training example as the network sees it: normalised input, arm and reward value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Normalised context.
+    pub x: [f64; N_FEATURES],
+    /// Index of the arm pulled.
+    pub arm: usize,
+    /// r ∈ {−1, 1}.
+    pub reward: f64,
+}
+
+fn sigmoid(z: f64) -> f64 {
+    1.0 / (1.0 + (-z).exp())
+}
+
+impl Policy {
+    /// Seeded initial weights: uniform in ±1/√fan_in for each layer, biases zero.
+    pub fn init<R: Rng + ?Sized>(rng: &mut R) -> Self {
+        let mut p = Self {
+            w1: [[0.0; N_FEATURES]; HIDDEN],
+            b1: [0.0; HIDDEN],
+            w2: [[0.0; HIDDEN]; ARMS],
+            b2: [0.0; ARMS],
+        };
+        let s1 = 1.0 / (N_FEATURES as f64).sqrt();
+        for w in p.w1.iter_mut().flatten() {
+            *w = rng.random_range(-s1..s1);
+        }
+        let s2 = 1.0 / (HIDDEN as f64).sqrt();
+        for w in p.w2.iter_mut().flatten() {
+            *w = rng.random_range(-s2..s2);
+        }
+        p
+    }
+
+    fn hidden(&self, x: &[f64; N_FEATURES]) -> [f64; HIDDEN] {
+        let mut h = self.b1;
+        for (hk, row) in h.iter_mut().zip(&self.w1) {
+            for (w, xi) in row.iter().zip(x) {
+                *hk += w * xi;
+            }
+        }
+        h
+    }
+
+    fn logit(&self, h: &[f64; HIDDEN], arm: usize) -> f64 {
+        let mut z = self.b2[arm];
+        for (w, hk) in self.w2[arm].iter().zip(h) {
+            z += w * hk;
+        }
+        z
+    }
+
+    /// Both outputs for a normalised input.
+    pub fn forward(&self, x: &[f64; N_FEATURES]) -> [f64; ARMS] {
+        let h = self.hidden(x);
+        [sigmoid(self.logit(&h, 0)), sigmoid(self.logit(&h, 1))]
+    }
+
+    /// Both outputs for a context.
+    pub fn scores(&self, context: &Context) -> Scores {
+        let [lane_change, lane_keep] = self.forward(&context.normalised());
+        Scores {
+            lane_change,
+            lane_keep,
+        }
+    }
+
+    /// The decision for a normalised input (higher output wins, a tie goes to `lane_keep`).
+    pub fn decide_normalised(&self, x: &[f64; N_FEATURES]) -> Action {
+        let [lc, lk] = self.forward(x);
+        if lc > lk {
+            Action::LaneChange
+        } else {
+            Action::LaneKeep
+        }
+    }
+
+    /// The decision for a context.
+    pub fn decide(&self, context: &Context) -> Action {
+        self.decide_normalised(&context.normalised())
+    }
+
+    /// The batch objective without ρ: mean of π(a|x)·r.
+    pub fn objective(&self, batch: &[Sample]) -> f64 {
+        if batch.is_empty() {
+            return 0.0;
+        }
+        let total: f64 = batch
+            .iter()
+            .map(|s| self.forward(&s.x)[s.arm] * s.reward)
+            .sum();
+        total / batch.len() as f64
+    }
+
+    /// ∂/∂θ of [`Policy::objective`]. Only the pulled arm's output enters J, so only its
+    /// output row receives gradient for each sample.
+    pub fn gradient(&self, batch: &[Sample]) -> Gradient {
+        let mut g = Gradient::default();
+        if batch.is_empty() {
+            return g;
+        }
+        let scale = 1.0 / batch.len() as f64;
+        for s in batch {
+            let h = self.hidden(&s.x);
+            let y = sigmoid(self.logit(&h, s.arm));
+            let dz = s.reward * y * (1.0 - y) * scale;
+            g.b2[s.arm] += dz;
+            let rows = g.w1.iter_mut().zip(&mut g.b1);
+            let hidden = g.w2[s.arm].iter_mut().zip(&self.w2[s.arm]).zip(&h);
+            for ((w1_row, b1), ((w2_grad, w2), hk)) in rows.zip(hidden) {
+                *w2_grad += dz * hk;
+                let dh = dz * w2;
+                *b1 += dh;
+                for (w, xi) in w1_row.iter_mut().zip(&s.x) {
+                    *w += dh * xi;
+                }
+            }
+        }
+        g
+    }
+
+    /// θ ← θ + rate · g (ascent).
+    pub fn ascend(&mut self, g: &Gradient, rate: f64) {
+        self.zip_mut(g, |p, d| *p += rate * d);
+    }
+
+    /// θ ← (1 − rate·λ) θ: one step of an L2 penalty −λ/2·‖θ‖².
+    pub fn decay(&mut self, rate: f64, strength: f64) {
+        let keep = 1.0 - rate * strength;
+        self.params_mut().for_each(|p| *p *= keep);
+    }
+
+    fn params_mut(&mut self) -> impl Iterator<Item = &mut f64> {
+        self.w1
+            .iter_mut()
+            .flatten()
+            .chain(self.b1.iter_mut())
+            .chain(self.w2.iter_mut().flatten())
+            .chain(self.b2.iter_mut())
+    }
+
+    fn zip_mut(&mut self, g: &Gradient, f: impl Fn(&mut f64, f64)) {
+        let grads =
+            g.w1.iter()
+                .flatten()
+                .chain(&g.b1)
+                .chain(g.w2.iter().flatten())
+                .chain(&g.b2);
+        for (p, d) in self.params_mut().zip(grads) {
+            f(p, *d);
+        }
+    }
+
+    /// All parameters in a fixed order (w1 row-major, b1, w2 row-major, b2).
+    pub fn to_vec(&self) -> Vec<f64> {
+        self.w1
+            .iter()
+            .flatten()
+            .chain(&self.b1)
+            .chain(self.w2.iter().flatten())
+            .chain(&self.b2)
+            .copied()
+            .collect()
+    }
+
+    /// Parameters from [`Policy::to_vec`]'s order; `None` on a wrong length or a non-finite value.
+    pub fn from_slice(values: &[f64]) -> Option<Self> {
+        let mut p = Self {
+            w1: [[0.0; N_FEATURES]; HIDDEN],
+            b1: [0.0; HIDDEN],
+            w2: [[0.0; HIDDEN]; ARMS],
+            b2: [0.0; ARMS],
+        };
+        if values.len() != Self::PARAMS || values.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        p.params_mut().zip(values).for_each(|(p, v)| *p = *v);
+        Some(p)
+    }
+
+    /// Number of trainable parameters.
+    pub const PARAMS: usize = HIDDEN * N_FEATURES + HIDDEN + ARMS * HIDDEN + ARMS;
+}
+
+impl Gradient {
+    /// All components in [`Policy::to_vec`]'s order.
+    pub fn to_vec(&self) -> Vec<f64> {
+        self.w1
+            .iter()
+            .flatten()
+            .chain(&self.b1)
+            .chain(self.w2.iter().flatten())
+            .chain(&self.b2)
+            .copied()
+            .collect()
+    }
+}
+
+/// The serialised form: a format version and the flat parameter list.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Stored {
+    format: u32,
+    params: Vec<f64>,
+}
+
+impl From<Policy> for Stored {
+    fn from(p: Policy) -> Self {
+        Stored {
+            format: FORMAT_VERSION,
+            params: p.to_vec(),
+        }
+    }
+}
+
+impl TryFrom<Stored> for Policy {
+    type Error = String;
+    fn try_from(s: Stored) -> Result<Self, String> {
+        if s.format != FORMAT_VERSION {
+            return Err(format!(
+                "policy format {} is not supported (expected {FORMAT_VERSION})",
+                s.format
+            ));
+        }
+        Policy::from_slice(&s.params).ok_or_else(|| {
+            format!(
+                "policy needs {} finite parameters, got {}",
+                Policy::PARAMS,
+                s.params.len()
+            )
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn batch(rng: &mut ChaCha8Rng, n: usize) -> Vec<Sample> {
+        (0..n)
+            .map(|_| Sample {
+                x: [
+                    rng.random_range(-0.5..1.5),
+                    rng.random_range(-0.5..1.5),
+                    rng.random_range(-0.5..1.5),
+                ],
+                arm: rng.random_range(0..2u32) as usize,
+                reward: if rng.random_bool(0.5) { 1.0 } else { -1.0 },
+            })
+            .collect()
+    }
+
+    #[test]
+    fn gradient_matches_central_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..20 {
+            let policy = Policy::init(&mut rng);
+            let samples = batch(&mut rng, 32);
+            let analytic = policy.gradient(&samples).to_vec();
+            let theta = policy.to_vec();
+            let h = 1e-6;
+            for i in 0..Policy::PARAMS {
+                let mut plus = theta.clone();
+                plus[i] += h;
+                let mut minus = theta.clone();
+                minus[i] -= h;
+                let jp = Policy::from_slice(&plus).unwrap().objective(&samples);
+                let jm = Policy::from_slice(&minus).unwrap().objective(&samples);
+                let numeric = (jp - jm) / (2.0 * h);
+                assert!(
+                    (numeric - analytic[i]).abs() < 1e-7,
+                    "parameter {i}: numeric {numeric} vs analytic {}",
+                    analytic[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn ascent_along_the_gradient_increases_the_objective() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut policy = Policy::init(&mut rng);
+        let samples = batch(&mut rng, 32);
+        let before = policy.objective(&samples);
+        let g = policy.gradient(&samples);
+        policy.ascend(&g, 0.01);
+        assert!(policy.objective(&samples) > before);
+    }
+
+    #[test]
+    fn a_tie_goes_to_lane_keep() {
+        let zero = Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap();
+        assert_eq!(zero.forward(&[0.3, 0.2, 0.1]), [0.5, 0.5]);
+        assert_eq!(zero.decide_normalised(&[0.3, 0.2, 0.1]), Action::LaneKeep);
+        let mut values = [0.0; Policy::PARAMS];
+        values[Policy::PARAMS - 2] = 0.1; // b2[lane_change]
+        let prefers_change = Policy::from_slice(&values).unwrap();
+        assert_eq!(
+            prefers_change.decide_normalised(&[0.0; 3]),
+            Action::LaneChange
+        );
+    }
+
+    #[test]
+    fn serialised_form_round_trips_bit_for_bit_and_checks_its_version() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let policy = Policy::init(&mut rng);
+        let text = serde_json::to_string(&policy).unwrap();
+        assert!(text.starts_with("{\"format\":1,"));
+        let back: Policy = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.to_vec(), policy.to_vec());
+        let wrong = text.replacen("\"format\":1", "\"format\":9", 1);
+        assert!(serde_json::from_str::<Policy>(&wrong).is_err());
+        assert!(serde_json::from_str::<Policy>(r#"{"format":1,"params":[1.0]}"#).is_err());
+    }
+}
