@@ -152,6 +152,10 @@ impl Policy {
 
     /// ∂/∂θ of [`Policy::objective`]. Only the pulled arm's output enters J, so only its
     /// output row receives gradient for each sample.
+    #[expect(
+        clippy::needless_range_loop,
+        reason = "index loops over fixed sizes let the compiler unroll this hot loop"
+    )]
     pub fn gradient(&self, batch: &[Sample]) -> Gradient {
         let mut g = Gradient::default();
         if batch.is_empty() {
@@ -162,15 +166,14 @@ impl Policy {
             let h = self.hidden(&s.x);
             let y = sigmoid(self.logit(&h, s.arm));
             let dz = s.reward * y * (1.0 - y) * scale;
-            g.b2[s.arm] += dz;
-            let rows = g.w1.iter_mut().zip(&mut g.b1);
-            let hidden = g.w2[s.arm].iter_mut().zip(&self.w2[s.arm]).zip(&h);
-            for ((w1_row, b1), ((w2_grad, w2), hk)) in rows.zip(hidden) {
-                *w2_grad += dz * hk;
-                let dh = dz * w2;
-                *b1 += dh;
-                for (w, xi) in w1_row.iter_mut().zip(&s.x) {
-                    *w += dh * xi;
+            let a = s.arm;
+            g.b2[a] += dz;
+            for k in 0..HIDDEN {
+                g.w2[a][k] += dz * h[k];
+                let dh = dz * self.w2[a][k];
+                g.b1[k] += dh;
+                for i in 0..N_FEATURES {
+                    g.w1[k][i] += dh * s.x[i];
                 }
             }
         }
@@ -179,7 +182,19 @@ impl Policy {
 
     /// θ ← θ + rate · g (ascent).
     pub fn ascend(&mut self, g: &Gradient, rate: f64) {
-        self.zip_mut(g, |p, d| *p += rate * d);
+        fn add<const N: usize>(p: &mut [f64; N], d: &[f64; N], rate: f64) {
+            for (p, d) in p.iter_mut().zip(d) {
+                *p += rate * d;
+            }
+        }
+        for (p, d) in self.w1.iter_mut().zip(&g.w1) {
+            add(p, d, rate);
+        }
+        add(&mut self.b1, &g.b1, rate);
+        for (p, d) in self.w2.iter_mut().zip(&g.w2) {
+            add(p, d, rate);
+        }
+        add(&mut self.b2, &g.b2, rate);
     }
 
     /// θ ← (1 − rate·λ) θ: one step of an L2 penalty −λ/2·‖θ‖².
@@ -195,18 +210,6 @@ impl Policy {
             .chain(self.b1.iter_mut())
             .chain(self.w2.iter_mut().flatten())
             .chain(self.b2.iter_mut())
-    }
-
-    fn zip_mut(&mut self, g: &Gradient, f: impl Fn(&mut f64, f64)) {
-        let grads =
-            g.w1.iter()
-                .flatten()
-                .chain(&g.b1)
-                .chain(g.w2.iter().flatten())
-                .chain(&g.b2);
-        for (p, d) in self.params_mut().zip(grads) {
-            f(p, *d);
-        }
     }
 
     /// All parameters in a fixed order (w1 row-major, b1, w2 row-major, b2).
