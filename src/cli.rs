@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
+pub use crate::config::ServeArgs;
 use crate::learn::trainer::Hyperparams;
 use crate::sim::reproduce::{Experiment, render_table, run};
 
@@ -18,8 +19,40 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the service (HTTP API and retraining worker) on an embedded SQLite file.
+    Serve(Box<ServeArgs>),
+    /// Apply the database migrations and exit.
+    Migrate(MigrateArgs),
+    /// Exit 0 when the service at --url answers /readyz (for container health checks).
+    Healthcheck(HealthcheckArgs),
     /// Replay the paper's experiment on simulated subjects and print TABLE III.
     Reproduce(ReproduceArgs),
+    /// Print the OpenAPI document.
+    Openapi,
+}
+
+/// Settings of `migrate`.
+#[derive(Debug, clap::Args)]
+pub struct MigrateArgs {
+    /// Database URL; the file is created when missing.
+    #[arg(
+        long,
+        env = "TACTICIAN_DATABASE_URL",
+        default_value = "sqlite://tactician.db"
+    )]
+    pub database_url: String,
+}
+
+/// Settings of `healthcheck`.
+#[derive(Debug, clap::Args)]
+pub struct HealthcheckArgs {
+    /// Base URL of the service.
+    #[arg(
+        long,
+        env = "TACTICIAN_HEALTHCHECK_URL",
+        default_value = "http://127.0.0.1:8080"
+    )]
+    pub url: String,
 }
 
 /// Output format of `reproduce`.
@@ -62,4 +95,35 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Box<dyn std::error::Error>>
         Format::Json => println!("{}", serde_json::to_string_pretty(&report)?),
     }
     Ok(())
+}
+
+/// `GET {url}/readyz` over plain HTTP/1.1; `Ok` on a 200 within five seconds.
+///
+/// Hand-written so the runtime image needs neither curl nor an HTTP client crate.
+pub async fn healthcheck(args: &HealthcheckArgs) -> Result<(), Box<dyn std::error::Error>> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let rest = args
+        .url
+        .strip_prefix("http://")
+        .ok_or("healthcheck --url must start with http://")?;
+    let host = rest.split('/').next().unwrap_or(rest);
+    let check = async {
+        let mut stream = tokio::net::TcpStream::connect(host).await?;
+        let request = format!("GET /readyz HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
+        stream.write_all(request.as_bytes()).await?;
+        let mut head = [0u8; 12];
+        stream.read_exact(&mut head).await?;
+        Ok::<_, std::io::Error>(head)
+    };
+    let head = tokio::time::timeout(std::time::Duration::from_secs(5), check).await??;
+    if &head[..9] == b"HTTP/1.1 " && &head[9..12] == b"200" {
+        Ok(())
+    } else {
+        Err(format!(
+            "{}/readyz answered {}",
+            args.url,
+            String::from_utf8_lossy(&head)
+        )
+        .into())
+    }
 }

@@ -10,7 +10,14 @@
 
 #![forbid(unsafe_code)]
 
+pub mod app;
 pub mod cli;
+pub mod config;
 pub mod domain;
+pub mod http;
 pub mod learn;
+pub mod metrics;
+pub mod serving;
 pub mod sim;
+pub mod store;
+pub mod worker;

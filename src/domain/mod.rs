@@ -5,3 +5,6 @@
 
 pub mod action;
 pub mod context;
+pub mod ids;
+pub mod openapi;
+pub mod timestamp;

@@ -33,7 +33,7 @@ impl Default for GateSettings {
 }
 
 /// The gate's verdict.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
     /// Not enough data yet (step 1).
@@ -53,6 +53,8 @@ pub struct GateOutcome {
     pub reasons: Vec<String>,
     /// The trained candidate (present after step 3 ran, passing or not).
     pub candidate: Option<Trained>,
+    /// Whether steps 1–2 passed: enough data, consistent enough to train on.
+    pub consistent: bool,
 }
 
 /// Runs the gate: `train` is called only when steps 1 and 2 pass.
@@ -67,6 +69,7 @@ pub fn evaluate(
         verdict,
         reasons,
         candidate: None,
+        consistent: false,
     };
 
     let enough = feedback_events >= settings.min_events && consistency.pairs >= settings.min_pairs;
@@ -89,28 +92,42 @@ pub fn evaluate(
         return stop(Verdict::Gated, reasons);
     }
 
-    match train() {
-        Err(e) => {
-            reasons.push(format!("candidate could not be trained: {e}"));
-            stop(Verdict::Gated, reasons)
-        }
+    let (verdict, reason, candidate) = judge_candidate(train(), settings);
+    reasons.push(reason);
+    GateOutcome {
+        verdict,
+        reasons,
+        candidate,
+        consistent: true,
+    }
+}
+
+/// Step 3 alone: a trained candidate passes when its validation accuracy reaches the floor.
+/// The population model, which has no consistency of its own, is judged by this step only.
+pub fn judge_candidate(
+    trained: Result<Trained, TrainError>,
+    settings: &GateSettings,
+) -> (Verdict, String, Option<Trained>) {
+    match trained {
+        Err(e) => (
+            Verdict::Gated,
+            format!("candidate could not be trained: {e}"),
+            None,
+        ),
         Ok(candidate) => {
             let accuracy = candidate.report.validation_accuracy;
             let passed = accuracy >= settings.min_validation_accuracy;
-            reasons.push(format!(
+            let reason = format!(
                 "candidate validation accuracy {accuracy:.3} {} min_validation_accuracy {}",
                 if passed { ">=" } else { "<" },
                 settings.min_validation_accuracy
-            ));
-            GateOutcome {
-                verdict: if passed {
-                    Verdict::Passed
-                } else {
-                    Verdict::Gated
-                },
-                reasons,
-                candidate: Some(candidate),
-            }
+            );
+            let verdict = if passed {
+                Verdict::Passed
+            } else {
+                Verdict::Gated
+            };
+            (verdict, reason, Some(candidate))
         }
     }
 }

@@ -1,0 +1,172 @@
+//! Wiring: opens the store, warms the serving cache, starts the worker and the HTTP server,
+//! and shuts them down in order. `main` calls [`run`] with a bound listener; tests call it
+//! with port 0 and their own shutdown token.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::Notify;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+use crate::config::{Role, ServeArgs};
+use crate::http::evaluation::EvaluationCache;
+use crate::metrics::Metrics;
+use crate::serving::cache::PolicyCache;
+use crate::serving::decide::Decider;
+use crate::serving::token::TokenKey;
+use crate::store::sqlite::{SqliteSettings, SqliteStore};
+use crate::store::{ChangeSink, Store};
+use crate::worker::Worker;
+
+/// Everything a handler can reach, passed through axum's `State`.
+#[derive(Clone)]
+pub struct AppState {
+    /// Durable storage.
+    pub store: Arc<dyn Store>,
+    /// The decision path.
+    pub decider: Arc<Decider>,
+    /// Published models in memory.
+    pub cache: Arc<PolicyCache>,
+    /// Metrics.
+    pub metrics: Arc<Metrics>,
+    /// Wakes the retraining worker when feedback is stored.
+    pub worker_notify: Arc<Notify>,
+    /// Settings the handlers use.
+    pub settings: Arc<HttpSettings>,
+    /// The last evaluation matrix.
+    pub evaluation: Arc<EvaluationCache>,
+}
+
+/// Settings the handlers use.
+#[derive(Debug, Clone)]
+pub struct HttpSettings {
+    /// Lifetime of a decision id, ms.
+    pub decision_ttl_ms: i64,
+}
+
+/// Why the service could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// A setting is invalid.
+    #[error("invalid setting: {0}")]
+    Settings(String),
+    /// The database could not be opened or migrated.
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    /// The server failed.
+    #[error("server error: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Runs the service on `listener` until `shutdown` is cancelled: stops accepting, finishes
+/// in-flight requests, lets a running training finish, commits the pending writes.
+pub async fn run(
+    args: ServeArgs,
+    listener: TcpListener,
+    shutdown: CancellationToken,
+) -> Result<(), AppError> {
+    let worker_settings = args
+        .worker()
+        .map_err(|e| AppError::Settings(e.to_string()))?;
+    let metrics = Arc::new(Metrics::default());
+    let cache = Arc::new(PolicyCache::default());
+    let batch_metrics = Arc::clone(&metrics);
+    let (sqlite, writer_task) = SqliteStore::open(
+        &SqliteSettings {
+            url: args.database_url.clone(),
+            max_batch: args.write_batch_max,
+            readers: args.db_readers,
+        },
+        Arc::clone(&cache) as Arc<dyn ChangeSink>,
+        Arc::new(move |n| batch_metrics.record_batch(n)),
+    )
+    .await?;
+    let store: Arc<dyn Store> = Arc::new(sqlite);
+    let ready = store.readiness().await?;
+    tracing::info!(sqlite_version = %ready.sqlite_version, database_url = %args.database_url, "database ready");
+
+    let secret = store.decision_secret().await?;
+    let key = TokenKey::new(&secret).map_err(AppError::Settings)?;
+    let mut seed = [0u8; 8];
+    getrandom::fill(&mut seed).map_err(|e| AppError::Settings(format!("no randomness: {e}")))?;
+    let decider = Arc::new(Decider::new(
+        Arc::clone(&cache),
+        Arc::clone(&store),
+        key,
+        u64::from_le_bytes(seed),
+    ));
+
+    if let Some(p) = store.population_model().await?.active {
+        cache.load_population(crate::store::types::ServedPolicy {
+            version: p.version,
+            policy: p.policy,
+        });
+    }
+    let tracker = TaskTracker::new();
+    tracker.spawn(warm(Arc::clone(&store), Arc::clone(&cache)));
+
+    let worker = Arc::new(Worker::new(
+        Arc::clone(&store),
+        worker_settings,
+        Arc::clone(&metrics),
+    ));
+    if args.role != Role::Api {
+        worker.spawn(&tracker, &shutdown);
+    }
+    let state = AppState {
+        store: Arc::clone(&store),
+        decider,
+        cache,
+        metrics,
+        worker_notify: Arc::clone(&worker.notify),
+        settings: Arc::new(HttpSettings {
+            decision_ttl_ms: (args.decision_ttl_secs * 1000) as i64,
+        }),
+        evaluation: Arc::new(EvaluationCache::default()),
+    };
+    let address = listener.local_addr()?;
+    let served = if args.role == Role::Worker {
+        tracing::info!("worker only: not serving HTTP");
+        drop(listener);
+        shutdown.cancelled().await;
+        Ok(())
+    } else {
+        tracing::info!(%address, "listening");
+        let app = crate::http::router(state, Duration::from_secs(args.request_timeout_secs.max(1)));
+        let stop = shutdown.clone();
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async move { stop.cancelled().await })
+            .await
+    };
+    shutdown.cancel();
+    tracker.close();
+    tracker.wait().await;
+    drop(worker);
+    drop(store);
+    // The writer commits what is queued and stops once the last store handle is gone.
+    let _ = writer_task.await;
+    tracing::info!("stopped");
+    served.map_err(AppError::from)
+}
+
+/// Loads every published model into memory, then marks the cache warm.
+async fn warm(store: Arc<dyn Store>, cache: Arc<PolicyCache>) {
+    let started = std::time::Instant::now();
+    match store.active_policies().await {
+        Ok(all) => {
+            let n = all.len();
+            for (user, policy) in all {
+                cache.load(&user, policy);
+            }
+            cache.mark_warm();
+            tracing::info!(
+                models = n,
+                duration_ms = started.elapsed().as_millis() as u64,
+                "models loaded"
+            );
+        }
+        Err(e) => tracing::warn!(error = %e, "could not load models; they load on first use"),
+    }
+}

@@ -1,0 +1,187 @@
+//! Settings of `tactician serve`: every one a flag and a `TACTICIAN_*` variable, with
+//! defaults that work with zero set-up.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+
+use crate::learn::gate::GateSettings;
+use crate::learn::trainer::{HyperparamError, Hyperparams};
+use crate::store::types::RetrainTiming;
+use crate::worker::WorkerSettings;
+
+/// Which parts of the service this process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Role {
+    /// The API and the retraining worker (the default; SQLite has one writer).
+    All,
+    /// Only the API.
+    Api,
+    /// Only the retraining worker.
+    Worker,
+}
+
+/// Log output format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line.
+    Json,
+}
+
+/// `tactician serve` settings.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// Address to listen on; port 0 picks a free port (the bound address is logged).
+    #[arg(long, env = "TACTICIAN_LISTEN", default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Database URL; the file is created and migrated on start.
+    #[arg(
+        long,
+        env = "TACTICIAN_DATABASE_URL",
+        default_value = "sqlite://tactician.db"
+    )]
+    pub database_url: String,
+    /// Which parts to run.
+    #[arg(long, env = "TACTICIAN_ROLE", value_enum, default_value_t = Role::All)]
+    pub role: Role,
+    /// Log format.
+    #[arg(long, env = "TACTICIAN_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+
+    /// Gate step 1: feedback events needed.
+    #[arg(long, env = "TACTICIAN_MIN_EVENTS", default_value_t = 20)]
+    pub min_events: u64,
+    /// Gate step 1: same-context pairs needed.
+    #[arg(long, env = "TACTICIAN_MIN_PAIRS", default_value_t = 10)]
+    pub min_pairs: u64,
+    /// Gate step 2: consistency ratio needed to train.
+    #[arg(long, env = "TACTICIAN_MIN_CONSISTENCY", default_value_t = 0.6)]
+    pub min_consistency: f64,
+    /// Gate step 3: candidate validation accuracy needed to publish.
+    #[arg(long, env = "TACTICIAN_MIN_VALIDATION_ACCURACY", default_value_t = 0.7)]
+    pub min_validation_accuracy: f64,
+
+    /// Share of each user's feedback held out for validation.
+    #[arg(long, env = "TACTICIAN_VALIDATION_FRACTION", default_value_t = 0.2)]
+    pub validation_fraction: f64,
+    /// Gradient-ascent learning rate.
+    #[arg(long, env = "TACTICIAN_LEARNING_RATE", default_value_t = 0.1)]
+    pub learning_rate: f64,
+    /// Examples per training step.
+    #[arg(long, env = "TACTICIAN_BATCH_SIZE", default_value_t = 32)]
+    pub batch_size: u32,
+    /// Most training steps.
+    #[arg(long, env = "TACTICIAN_STEP_CAP", default_value_t = 20_000)]
+    pub step_cap: u32,
+    /// Stop rule: window of validation accuracies, and first step checked.
+    #[arg(long, env = "TACTICIAN_STOP_WINDOW", default_value_t = 1000)]
+    pub stop_window: u32,
+    /// Stop rule: their standard deviation must be below this.
+    #[arg(long, env = "TACTICIAN_STOP_SD", default_value_t = 0.01)]
+    pub stop_sd: f64,
+    /// Stop rule: validation accuracy needed.
+    #[arg(
+        long,
+        env = "TACTICIAN_STOP_MIN_VALIDATION_ACCURACY",
+        default_value_t = 0.8
+    )]
+    pub stop_min_validation_accuracy: f64,
+    /// Base seed of every training.
+    #[arg(long, env = "TACTICIAN_TRAINING_SEED", default_value_t = 0)]
+    pub training_seed: u64,
+
+    /// Retrain this long after a user's last feedback, ms.
+    #[arg(long, env = "TACTICIAN_RETRAIN_DEBOUNCE_MS", default_value_t = 250)]
+    pub retrain_debounce_ms: u64,
+    /// Retrain at most this long after a user's first unprocessed feedback, ms.
+    #[arg(long, env = "TACTICIAN_RETRAIN_MAX_DELAY_MS", default_value_t = 5000)]
+    pub retrain_max_delay_ms: u64,
+    /// Trainings run at once.
+    #[arg(long, env = "TACTICIAN_TRAINING_THREADS", default_value_t = 1)]
+    pub training_threads: usize,
+    /// Shortest time between population-model retrains, s.
+    #[arg(long, env = "TACTICIAN_POPULATION_INTERVAL_SECS", default_value_t = 60)]
+    pub population_interval_secs: u64,
+    /// Most events in the population model's training sample.
+    #[arg(
+        long,
+        env = "TACTICIAN_POPULATION_MAX_EVENTS",
+        default_value_t = 50_000
+    )]
+    pub population_max_events: usize,
+
+    /// Lifetime of a decision id, s.
+    #[arg(long, env = "TACTICIAN_DECISION_TTL_SECS", default_value_t = 86_400)]
+    pub decision_ttl_secs: u64,
+    /// Longest time a request may take before it is answered 503, s.
+    #[arg(long, env = "TACTICIAN_REQUEST_TIMEOUT_SECS", default_value_t = 10)]
+    pub request_timeout_secs: u64,
+    /// Most write requests committed in one transaction.
+    #[arg(long, env = "TACTICIAN_WRITE_BATCH_MAX", default_value_t = 512)]
+    pub write_batch_max: usize,
+    /// Reader connections to the database.
+    #[arg(long, env = "TACTICIAN_DB_READERS", default_value_t = 4)]
+    pub db_readers: u32,
+}
+
+impl ServeArgs {
+    /// Defaults for everything, as with no flags or variables; for tests and embedding.
+    pub fn defaults() -> Self {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            args: ServeArgs,
+        }
+        // Parsing no arguments cannot fail: every field has a default.
+        Wrapper::try_parse_from(["tactician"]).map_or_else(|e| panic!("defaults: {e}"), |w| w.args)
+    }
+
+    /// The gate thresholds.
+    pub fn gate(&self) -> GateSettings {
+        GateSettings {
+            min_events: self.min_events,
+            min_pairs: self.min_pairs,
+            min_consistency: self.min_consistency,
+            min_validation_accuracy: self.min_validation_accuracy,
+        }
+    }
+
+    /// The worker's settings, with the trainer's checked once.
+    pub fn worker(&self) -> Result<WorkerSettings, HyperparamError> {
+        let hyperparams = Hyperparams {
+            learning_rate: self.learning_rate,
+            batch_size: self.batch_size,
+            step_cap: self.step_cap,
+            stop_window: self.stop_window,
+            stop_sd: self.stop_sd,
+            stop_min_validation_accuracy: self.stop_min_validation_accuracy,
+            ..Hyperparams::default()
+        }
+        .validate()?;
+        if !(0.0..1.0).contains(&self.validation_fraction) || self.validation_fraction == 0.0 {
+            return Err(HyperparamError {
+                name: "validation_fraction",
+                rule: "must be above 0 and below 1",
+                value: self.validation_fraction,
+            });
+        }
+        Ok(WorkerSettings {
+            timing: RetrainTiming {
+                debounce_ms: self.retrain_debounce_ms as i64,
+                max_delay_ms: self.retrain_max_delay_ms as i64,
+            },
+            gate: self.gate(),
+            hyperparams,
+            validation_fraction: self.validation_fraction,
+            seed: self.training_seed,
+            training_threads: self.training_threads.max(1),
+            population_interval_ms: (self.population_interval_secs * 1000) as i64,
+            population_max_events: self.population_max_events.max(1),
+            poll_interval: Duration::from_secs(1),
+        })
+    }
+}

@@ -1,0 +1,96 @@
+//! Identifiers that cross the API: user ids and event ids.
+
+use std::fmt;
+
+/// Longest accepted identifier.
+pub const MAX_ID_LEN: usize = 128;
+
+fn check(kind: &'static str, text: &str) -> Result<(), IdError> {
+    let len = text.chars().count();
+    if !(1..=MAX_ID_LEN).contains(&len) {
+        return Err(IdError {
+            kind,
+            detail: format!("{kind} must be 1 to {MAX_ID_LEN} characters long, got {len}"),
+        });
+    }
+    if let Some(bad) = text
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | ':' | '-')))
+    {
+        return Err(IdError {
+            kind,
+            detail: format!("{kind} may only contain A-Z a-z 0-9 . _ : -, got {bad:?}"),
+        });
+    }
+    Ok(())
+}
+
+/// A refused identifier.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{detail}")]
+pub struct IdError {
+    /// `user_id` or `event_id`.
+    pub kind: &'static str,
+    /// The rule and the value.
+    pub detail: String,
+}
+
+macro_rules! id_type {
+    ($name:ident, $kind:literal, $doc:literal) => {
+        #[doc = $doc]
+        #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub struct $name(String);
+
+        impl $name {
+            /// Checks length (1–128) and alphabet (`[A-Za-z0-9._:-]`).
+            pub fn parse(text: &str) -> Result<Self, IdError> {
+                check($kind, text).map(|()| Self(text.to_string()))
+            }
+
+            /// The identifier's text.
+            pub fn as_str(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl fmt::Display for $name {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+    };
+}
+
+id_type!(
+    UserId,
+    "user_id",
+    "A user: 1–128 characters of `[A-Za-z0-9._:-]`."
+);
+id_type!(
+    EventId,
+    "event_id",
+    "An event, unique per user; same alphabet as [`UserId`]."
+);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accepts_the_alphabet_and_refuses_anything_else() {
+        assert!(UserId::parse("car-42:driver_1.a").is_ok());
+        assert!(UserId::parse(&"a".repeat(128)).is_ok());
+        assert!(UserId::parse(&"a".repeat(129)).is_err());
+        assert!(UserId::parse("").is_err());
+        let e = EventId::parse("a b").unwrap_err();
+        assert_eq!(e.kind, "event_id");
+        assert!(e.detail.contains("' '"), "{}", e.detail);
+        assert!(UserId::parse("ü").is_err());
+    }
+}
+
+impl std::borrow::Borrow<str> for UserId {
+    fn borrow(&self) -> &str {
+        &self.0
+    }
+}

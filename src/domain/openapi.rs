@@ -1,0 +1,83 @@
+//! OpenAPI schemas of the domain types, built from the same tables their parsers use, so the
+//! document cannot drift from what the server accepts.
+
+use utoipa::openapi::schema::{
+    AdditionalProperties, KnownFormat, ObjectBuilder, Schema, SchemaFormat, Type,
+};
+use utoipa::openapi::{RefOr, schema::SchemaType};
+use utoipa::{PartialSchema, ToSchema};
+
+use super::action::{Action, Reward};
+use super::context::{Context, FEATURES};
+use super::ids::MAX_ID_LEN;
+use super::timestamp::Timestamp;
+
+/// The pattern of user and event ids.
+pub const ID_PATTERN: &str = "^[A-Za-z0-9._:-]{1,128}$";
+
+impl PartialSchema for Context {
+    fn schema() -> RefOr<Schema> {
+        let mut object = ObjectBuilder::new()
+            .schema_type(Type::Object)
+            .description(Some("A traffic context; every field is required."))
+            .additional_properties(Some(AdditionalProperties::FreeForm(false)));
+        for f in &FEATURES {
+            let field = ObjectBuilder::new()
+                .schema_type(Type::Number)
+                .minimum(Some(0.0))
+                .maximum(Some(f.accepted_max))
+                .description(Some(format!(
+                    "{} ({}); the paper's levels span {} to {}",
+                    f.description, f.unit, f.level_lo, f.level_hi
+                )));
+            object = object.property(f.name, field).required(f.name);
+        }
+        RefOr::T(Schema::Object(object.build()))
+    }
+}
+impl ToSchema for Context {}
+
+impl PartialSchema for Action {
+    fn schema() -> RefOr<Schema> {
+        let object = ObjectBuilder::new()
+            .schema_type(Type::String)
+            .enum_values(Some(Action::ALL.map(Action::as_str)))
+            .description(Some("`lane_change` (a = 0) or `lane_keep` (a = 1)."));
+        RefOr::T(Schema::Object(object.build()))
+    }
+}
+impl ToSchema for Action {}
+
+impl PartialSchema for Reward {
+    fn schema() -> RefOr<Schema> {
+        let object = ObjectBuilder::new()
+            .schema_type(Type::Integer)
+            .enum_values(Some([1, -1]))
+            .description(Some(
+                "`1`: the user agrees with the action; `-1`: disagrees.",
+            ));
+        RefOr::T(Schema::Object(object.build()))
+    }
+}
+impl ToSchema for Reward {}
+
+impl PartialSchema for Timestamp {
+    fn schema() -> RefOr<Schema> {
+        let object = ObjectBuilder::new()
+            .schema_type(Type::String)
+            .format(Some(SchemaFormat::KnownFormat(KnownFormat::DateTime)))
+            .description(Some("RFC 3339 timestamp, UTC."));
+        RefOr::T(Schema::Object(object.build()))
+    }
+}
+impl ToSchema for Timestamp {}
+
+/// Schema of a user or event id string.
+pub fn id_schema(description: &str) -> ObjectBuilder {
+    ObjectBuilder::new()
+        .schema_type(SchemaType::Type(Type::String))
+        .min_length(Some(1))
+        .max_length(Some(MAX_ID_LEN))
+        .pattern(Some(ID_PATTERN))
+        .description(Some(description))
+}

@@ -1,0 +1,164 @@
+//! Prometheus metrics: requests and latencies by route, decisions by policy source, retrains
+//! by verdict, trainings running, write batch sizes, and the retrain queue (read at scrape).
+
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+
+use crate::store::types::PolicySource;
+use crate::worker::Step;
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RequestLabels {
+    method: String,
+    route: String,
+    status: u16,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RouteLabels {
+    route: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct SourceLabels {
+    source: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct OutcomeLabels {
+    outcome: String,
+}
+
+fn latency_histogram() -> Histogram {
+    Histogram::new(exponential_buckets(0.000_05, 2.0, 18))
+}
+
+/// Every metric the service exports.
+pub struct Metrics {
+    registry: Registry,
+    requests: Family<RequestLabels, Counter>,
+    latency: Family<RouteLabels, Histogram, fn() -> Histogram>,
+    decisions: Family<SourceLabels, Counter>,
+    retrains: Family<OutcomeLabels, Counter>,
+    /// Trainings running now.
+    pub trainings_running: Gauge,
+    /// Users waiting for a retrain, set at scrape time.
+    pub retrain_queue: Gauge,
+    write_batch: Histogram,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        let mut registry = Registry::with_prefix("tactician");
+        let requests = Family::<RequestLabels, Counter>::default();
+        let latency = Family::<RouteLabels, Histogram, fn() -> Histogram>::new_with_constructor(
+            latency_histogram,
+        );
+        let decisions = Family::<SourceLabels, Counter>::default();
+        let retrains = Family::<OutcomeLabels, Counter>::default();
+        let trainings_running = Gauge::default();
+        let retrain_queue = Gauge::default();
+        let write_batch = Histogram::new(exponential_buckets(1.0, 2.0, 11));
+        registry.register("http_requests", "HTTP requests answered", requests.clone());
+        registry.register(
+            "http_request_duration_seconds",
+            "HTTP request latency",
+            latency.clone(),
+        );
+        registry.register(
+            "decisions",
+            "Decisions served, by policy source",
+            decisions.clone(),
+        );
+        registry.register("retrains", "Retrain steps, by outcome", retrains.clone());
+        registry.register(
+            "trainings_running",
+            "Trainings running now",
+            trainings_running.clone(),
+        );
+        registry.register(
+            "retrain_queue_depth",
+            "Users waiting for a retrain",
+            retrain_queue.clone(),
+        );
+        registry.register(
+            "write_batch_size",
+            "Write requests committed per transaction",
+            write_batch.clone(),
+        );
+        Self {
+            registry,
+            requests,
+            latency,
+            decisions,
+            retrains,
+            trainings_running,
+            retrain_queue,
+            write_batch,
+        }
+    }
+}
+
+impl Metrics {
+    /// Counts one answered request.
+    pub fn record_request(&self, method: &str, route: &str, status: u16, seconds: f64) {
+        self.requests
+            .get_or_create(&RequestLabels {
+                method: method.to_string(),
+                route: route.to_string(),
+                status,
+            })
+            .inc();
+        self.latency
+            .get_or_create(&RouteLabels {
+                route: route.to_string(),
+            })
+            .observe(seconds);
+    }
+
+    /// Counts one decision.
+    pub fn record_decision(&self, source: PolicySource) {
+        self.decisions
+            .get_or_create(&SourceLabels {
+                source: source.as_str().to_string(),
+            })
+            .inc();
+    }
+
+    /// Counts a worker step that did something.
+    pub fn record_step(&self, step: &Step) {
+        let outcome = match step {
+            Step::Retrained { verdict, .. } => match verdict {
+                crate::learn::gate::Verdict::Collecting => "collecting",
+                crate::learn::gate::Verdict::Gated => "gated",
+                crate::learn::gate::Verdict::Passed => "passed",
+            },
+            Step::UserGone(_) => "user_gone",
+            Step::Failed { .. } => "failed",
+            Step::Population { .. } => "population",
+            Step::Idle(_) => return,
+        };
+        self.retrains
+            .get_or_create(&OutcomeLabels {
+                outcome: outcome.to_string(),
+            })
+            .inc();
+    }
+
+    /// Records the size of a committed write batch.
+    pub fn record_batch(&self, size: usize) {
+        self.write_batch.observe(size as f64);
+    }
+
+    /// The text exposition format.
+    pub fn encode(&self) -> String {
+        let mut out = String::new();
+        // Writing into a String cannot fail.
+        let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);
+        out
+    }
+}

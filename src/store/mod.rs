@@ -1,0 +1,148 @@
+//! Durable state behind a narrow interface: the operations the service needs, in its own words.
+//!
+//! [`Store`] is what the HTTP layer and the worker call; [`sqlite::SqliteStore`] is the
+//! embedded implementation. A server database would be a second implementation of the same
+//! trait. Committed changes that the serving path must see (a published model, an erased user)
+//! are reported in commit order to a [`ChangeSink`].
+
+pub mod sqlite;
+pub mod types;
+
+use async_trait::async_trait;
+
+use crate::domain::ids::UserId;
+use crate::learn::{Demonstration, Feedback};
+use types::{
+    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationInput,
+    PopulationRecord, PopulationRow, Readiness, RetrainJob, RetrainTiming, ServedPolicy,
+    StoredDemonstration, StoredFeedback, UserModelRow, UserSummaryRow, VersionRow,
+};
+
+/// A store failure. Every variant is the server's problem, not the client's.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The database refused or failed a write or read (disk full, I/O error, locked).
+    #[error("database unavailable: {0}")]
+    Unavailable(String),
+    /// Stored data could not be decoded: a bug or a corrupted row.
+    #[error("stored data is invalid: {0}")]
+    Corrupt(String),
+    /// The writer task has stopped (shutdown).
+    #[error("the store is shutting down")]
+    Closed,
+}
+
+impl From<sqlx::Error> for StoreError {
+    fn from(e: sqlx::Error) -> Self {
+        StoreError::Unavailable(e.to_string())
+    }
+}
+
+/// Changes that the serving path must apply, reported after their transaction commits.
+#[derive(Debug, Clone)]
+pub enum Change {
+    /// A user's new model version is live.
+    Published {
+        /// The user.
+        user_id: UserId,
+        /// The served model.
+        policy: ServedPolicy,
+    },
+    /// A new population model is live.
+    PopulationPublished(ServedPolicy),
+    /// A user and all their data are gone.
+    Erased(UserId),
+    /// A user's demonstrations changed (test accuracy must be recomputed).
+    DemonstrationsChanged(UserId),
+}
+
+/// Receives committed [`Change`]s in commit order.
+pub trait ChangeSink: Send + Sync {
+    /// Applies one change; must not block.
+    fn apply(&self, change: &Change);
+}
+
+/// The operations Tactician needs from durable storage.
+#[async_trait]
+pub trait Store: Send + Sync {
+    /// Database reachable and migrated; what it runs on.
+    async fn readiness(&self) -> Result<Readiness, StoreError>;
+    /// The secret that authenticates decision ids, created on first use and kept.
+    async fn decision_secret(&self) -> Result<Vec<u8>, StoreError>;
+
+    /// Appends a feedback event and marks the user for retraining, in one transaction;
+    /// returns once it is durable.
+    async fn append_feedback(&self, f: NewFeedback)
+    -> Result<Appended<StoredFeedback>, StoreError>;
+    /// Appends a demonstration (test-set entry); returns once it is durable.
+    async fn append_demonstration(
+        &self,
+        d: NewDemonstration,
+    ) -> Result<Appended<StoredDemonstration>, StoreError>;
+    /// Erases everything stored for the user; `false` when there was nothing.
+    async fn erase_user(&self, user: &UserId) -> Result<bool, StoreError>;
+
+    /// The most overdue retrain mark not held by `busy`, or when the next one falls due.
+    async fn claim_due(
+        &self,
+        now_ms: i64,
+        timing: &RetrainTiming,
+        busy: &[UserId],
+    ) -> Result<Claim, StoreError>;
+    /// The feedback a job covers, in stored order, with event ids; `None` if the user is gone.
+    async fn training_data(
+        &self,
+        job: &RetrainJob,
+    ) -> Result<Option<Vec<(String, Feedback)>>, StoreError>;
+    /// Records a gate run atomically: the candidate, the verdict, the publication, the mark.
+    async fn record_gate(&self, record: GateRecord) -> Result<GateRecorded, StoreError>;
+    /// Users waiting for a retrain.
+    async fn pending_retrains(&self) -> Result<i64, StoreError>;
+    /// Records a failed retrain and when to retry it.
+    async fn record_failure(
+        &self,
+        job: &RetrainJob,
+        error: &str,
+        retry_at_ms: i64,
+    ) -> Result<(), StoreError>;
+
+    /// Everything the model endpoint shows for a user; `None` for an unknown user.
+    async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError>;
+    /// Trained candidates, newest first, with versions below `before`.
+    async fn versions(
+        &self,
+        user: &UserId,
+        before: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<VersionRow>, StoreError>;
+    /// Users sorted by id after `after`.
+    async fn users(
+        &self,
+        after: Option<&UserId>,
+        limit: u32,
+    ) -> Result<Vec<UserSummaryRow>, StoreError>;
+    /// Demonstrations of each listed user, in stored order.
+    async fn demonstrations(
+        &self,
+        users: &[UserId],
+    ) -> Result<Vec<(UserId, Vec<Demonstration>)>, StoreError>;
+    /// Users with at least one demonstration, sorted, at most `limit`.
+    async fn users_with_demonstrations(&self, limit: u32) -> Result<Vec<UserId>, StoreError>;
+
+    /// The user's published model, if any.
+    async fn active_policy(&self, user: &UserId) -> Result<Option<ServedPolicy>, StoreError>;
+    /// Every published personal model, for warming the serving cache.
+    async fn active_policies(&self) -> Result<Vec<(UserId, ServedPolicy)>, StoreError>;
+
+    /// Users whose latest gate run passed steps 1–2, with the feedback seq it covered.
+    async fn population_inputs(&self) -> Result<Vec<PopulationInput>, StoreError>;
+    /// Pooled feedback of the inputs, in stored order, with `user_id/event_id` identities.
+    async fn pooled_feedback(
+        &self,
+        inputs: &[PopulationInput],
+    ) -> Result<Vec<(String, Feedback)>, StoreError>;
+    /// Records a population candidate; publishes it when it passed.
+    async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError>;
+    /// The latest population candidate and the published one.
+    async fn population_model(&self) -> Result<PopulationRow, StoreError>;
+}

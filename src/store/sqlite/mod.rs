@@ -1,0 +1,570 @@
+//! The embedded SQLite implementation of [`Store`].
+//!
+//! WAL mode so readers never block the writer; `synchronous=FULL` so a commit is on disk
+//! before a request is answered; a busy timeout for other processes (backups, the CLI); and
+//! foreign keys on so erasure cascades. Reads use a small pool; all writes go through the
+//! single group-commit [`writer`].
+
+mod rows;
+mod writer;
+mod writes;
+
+use std::str::FromStr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use async_trait::async_trait;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use sqlx::{ConnectOptions, Row};
+
+use super::types::{
+    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationInput,
+    PopulationRecord, PopulationRow, PopulationVersion, Readiness, RetrainJob, RetrainTiming,
+    ServedPolicy, StoredDemonstration, StoredFeedback, UserModelRow, UserSummaryRow, VersionRow,
+};
+use super::{ChangeSink, Store, StoreError};
+use crate::domain::ids::UserId;
+use crate::learn::{Demonstration, Feedback};
+use writer::{Done, Op, WriterHandle};
+
+/// The migrations, embedded in the binary.
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+
+/// How to open the database.
+#[derive(Debug, Clone)]
+pub struct SqliteSettings {
+    /// `sqlite://path` (created when missing).
+    pub url: String,
+    /// Most write requests committed in one transaction.
+    pub max_batch: usize,
+    /// Reader connections.
+    pub readers: u32,
+}
+
+/// SQLite behind the [`Store`] interface.
+pub struct SqliteStore {
+    pool: SqlitePool,
+    writer: WriterHandle,
+}
+
+fn options(url: &str) -> Result<SqliteConnectOptions, StoreError> {
+    Ok(SqliteConnectOptions::from_str(url)
+        .map_err(|e| StoreError::Unavailable(format!("bad database url {url:?}: {e}")))?
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Full)
+        .busy_timeout(Duration::from_secs(5))
+        .foreign_keys(true))
+}
+
+/// Applies the migrations to the database at `url` (creating it) and returns the SQLite
+/// version; what `tactician migrate` runs.
+pub async fn migrate(url: &str) -> Result<String, StoreError> {
+    let mut conn = options(url)?.connect().await?;
+    MIGRATOR
+        .run_direct(None, &mut conn, false)
+        .await
+        .map_err(|e| StoreError::Unavailable(format!("migration failed: {e}")))?;
+    let version: String = sqlx::query("SELECT sqlite_version()")
+        .fetch_one(&mut conn)
+        .await?
+        .try_get(0)?;
+    Ok(version)
+}
+
+impl SqliteStore {
+    /// Opens (creating and migrating) the database and starts the writer. Returns the store
+    /// and the writer task, which ends once the store is dropped and the queue is committed.
+    pub async fn open(
+        settings: &SqliteSettings,
+        sink: Arc<dyn ChangeSink>,
+        on_batch: Arc<dyn Fn(usize) + Send + Sync>,
+    ) -> Result<(Self, tokio::task::JoinHandle<()>), StoreError> {
+        migrate(&settings.url).await?;
+        let opts = options(&settings.url)?;
+        let conn = opts.clone().connect().await?;
+        let pool = SqlitePoolOptions::new()
+            .max_connections(settings.readers.max(1))
+            .connect_with(opts)
+            .await?;
+        let (writer, task) = writer::spawn(conn, sink, settings.max_batch.max(1), on_batch);
+        Ok((Self { pool, writer }, task))
+    }
+
+    async fn write(&self, op: Op) -> Result<Done, StoreError> {
+        self.writer.submit(op).await
+    }
+}
+
+fn unexpected() -> StoreError {
+    StoreError::Corrupt("writer answered with the wrong result kind".into())
+}
+
+const VERSION_COLUMNS: &str = "version, trained_at, published, verdict, reasons, feedback_events, \
+     consistency_ratio, policy, report";
+
+#[async_trait]
+impl Store for SqliteStore {
+    async fn readiness(&self) -> Result<Readiness, StoreError> {
+        let row = sqlx::query(
+            "SELECT sqlite_version(), (SELECT COUNT(*) FROM _sqlx_migrations WHERE success = 1)",
+        )
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(Readiness {
+            sqlite_version: row.try_get(0)?,
+            migrations_applied: row.try_get(1)?,
+            migrations_expected: MIGRATOR.iter().count() as i64,
+        })
+    }
+
+    async fn decision_secret(&self) -> Result<Vec<u8>, StoreError> {
+        let mut fresh = vec![0u8; 32];
+        getrandom::fill(&mut fresh)
+            .map_err(|e| StoreError::Unavailable(format!("no randomness for the secret: {e}")))?;
+        match self.write(Op::Secret(fresh)).await? {
+            Done::Secret(s) => Ok(s),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn append_feedback(
+        &self,
+        f: NewFeedback,
+    ) -> Result<Appended<StoredFeedback>, StoreError> {
+        match self.write(Op::Feedback(Box::new(f))).await? {
+            Done::Feedback(a) => Ok(a),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn append_demonstration(
+        &self,
+        d: NewDemonstration,
+    ) -> Result<Appended<StoredDemonstration>, StoreError> {
+        match self.write(Op::Demonstration(Box::new(d))).await? {
+            Done::Demonstration(a) => Ok(a),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn erase_user(&self, user: &UserId) -> Result<bool, StoreError> {
+        match self.write(Op::Erase(user.clone())).await? {
+            Done::Erased(b) => Ok(b),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn claim_due(
+        &self,
+        now_ms: i64,
+        timing: &RetrainTiming,
+        busy: &[UserId],
+    ) -> Result<Claim, StoreError> {
+        // The busy list is at most the number of training threads long.
+        let busy_json = rows::to_json(&busy.iter().map(UserId::as_str).collect::<Vec<_>>());
+        let row = sqlx::query(
+            "SELECT m.user_id, u.incarnation, m.last_seq, m.attempts,
+                    MAX(MIN(m.last_ms + ?1, m.first_ms + ?2), m.retry_at_ms) AS due
+             FROM retrain_marks m JOIN users u USING (user_id)
+             WHERE m.user_id NOT IN (SELECT value FROM json_each(?3))
+             ORDER BY due, m.user_id LIMIT 1",
+        )
+        .bind(timing.debounce_ms)
+        .bind(timing.max_delay_ms)
+        .bind(busy_json)
+        .fetch_optional(&self.pool)
+        .await?;
+        let Some(row) = row else {
+            return Ok(Claim::Idle(None));
+        };
+        let due: i64 = row.try_get("due")?;
+        if due > now_ms {
+            return Ok(Claim::Idle(Some(due)));
+        }
+        let user: String = row.try_get("user_id")?;
+        Ok(Claim::Job(RetrainJob {
+            user_id: UserId::parse(&user).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+            incarnation: row.try_get("incarnation")?,
+            covered_seq: row.try_get("last_seq")?,
+            claimed_ms: now_ms,
+            attempts: row.try_get("attempts")?,
+        }))
+    }
+
+    async fn training_data(
+        &self,
+        job: &RetrainJob,
+    ) -> Result<Option<Vec<(String, Feedback)>>, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let alive = sqlx::query("SELECT 1 FROM users WHERE user_id = ? AND incarnation = ?")
+            .bind(job.user_id.as_str())
+            .bind(job.incarnation)
+            .fetch_optional(&mut *tx)
+            .await?
+            .is_some();
+        if !alive {
+            return Ok(None);
+        }
+        let rows = sqlx::query(
+            "SELECT event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward
+             FROM feedback WHERE user_id = ? AND seq <= ? ORDER BY seq",
+        )
+        .bind(job.user_id.as_str())
+        .bind(job.covered_seq)
+        .fetch_all(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for row in &rows {
+            out.push((
+                row.try_get("event_id")?,
+                Feedback {
+                    context: rows::context(row)?,
+                    action: rows::action(row)?,
+                    reward: rows::reward(row)?,
+                },
+            ));
+        }
+        Ok(Some(out))
+    }
+
+    async fn record_gate(&self, record: GateRecord) -> Result<GateRecorded, StoreError> {
+        match self.write(Op::Gate(Box::new(record))).await? {
+            Done::Gate(g) => Ok(g),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn pending_retrains(&self) -> Result<i64, StoreError> {
+        let row = sqlx::query("SELECT COUNT(*) FROM retrain_marks")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(row.try_get(0)?)
+    }
+
+    async fn record_failure(
+        &self,
+        job: &RetrainJob,
+        error: &str,
+        retry_at_ms: i64,
+    ) -> Result<(), StoreError> {
+        let op = Op::Failure {
+            user: job.user_id.clone(),
+            incarnation: job.incarnation,
+            error: error.to_string(),
+            retry_at_ms,
+        };
+        match self.write(op).await? {
+            Done::Unit => Ok(()),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let state = sqlx::query(
+            "SELECT s.active_version, s.latest_version, s.verdict, s.reasons, s.consistency_ratio,
+                    s.evaluated_at,
+                    (SELECT COUNT(*) FROM feedback f WHERE f.user_id = s.user_id) AS feedback_events,
+                    EXISTS (SELECT 1 FROM retrain_marks m WHERE m.user_id = s.user_id) AS pending
+             FROM user_state s WHERE s.user_id = ?",
+        )
+        .bind(user.as_str())
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(state) = state else {
+            return Ok(None);
+        };
+        let active_version: Option<i64> = state.try_get("active_version")?;
+        let latest_version: i64 = state.try_get("latest_version")?;
+        let version_query = format!(
+            "SELECT {VERSION_COLUMNS} FROM model_versions WHERE user_id = ? AND version = ?"
+        );
+        let mut fetch = async |v: i64| -> Result<Option<VersionRow>, StoreError> {
+            let row = sqlx::query(sqlx::AssertSqlSafe(version_query.clone()))
+                .bind(user.as_str())
+                .bind(v)
+                .fetch_optional(&mut *tx)
+                .await?;
+            row.as_ref().map(rows::version).transpose()
+        };
+        let active = match active_version {
+            Some(v) => fetch(v).await?,
+            None => None,
+        };
+        let latest = if latest_version > 0 {
+            fetch(latest_version).await?
+        } else {
+            None
+        };
+        let demos = sqlx::query(
+            "SELECT front_gap_m, rear_gap_m, rear_speed_kph, action FROM demonstrations
+             WHERE user_id = ? ORDER BY seq",
+        )
+        .bind(user.as_str())
+        .fetch_all(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        let demonstrations = demos
+            .iter()
+            .map(|r| {
+                Ok(Demonstration {
+                    context: rows::context(r)?,
+                    action: rows::action(r)?,
+                })
+            })
+            .collect::<Result<Vec<_>, StoreError>>()?;
+        Ok(Some(UserModelRow {
+            feedback_events: state.try_get("feedback_events")?,
+            demonstrations,
+            pending_retrain: state.try_get::<i64, _>("pending")? == 1,
+            gate: rows::gate_state(&state)?,
+            active,
+            latest,
+        }))
+    }
+
+    async fn versions(
+        &self,
+        user: &UserId,
+        before: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<VersionRow>, StoreError> {
+        let query = format!(
+            "SELECT {VERSION_COLUMNS} FROM model_versions WHERE user_id = ? AND version < ?
+             ORDER BY version DESC LIMIT ?"
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(query))
+            .bind(user.as_str())
+            .bind(before.unwrap_or(i64::MAX))
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(rows::version).collect()
+    }
+
+    async fn users(
+        &self,
+        after: Option<&UserId>,
+        limit: u32,
+    ) -> Result<Vec<UserSummaryRow>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT s.user_id, s.verdict, s.reasons, s.consistency_ratio, s.evaluated_at,
+                    (SELECT COUNT(*) FROM feedback f WHERE f.user_id = s.user_id) AS feedback_events,
+                    v.version, v.trained_at, v.published, v.verdict AS v_verdict, v.reasons AS v_reasons,
+                    v.feedback_events AS v_events, v.consistency_ratio AS v_ratio, v.policy, v.report
+             FROM user_state s
+             LEFT JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
+             WHERE s.user_id > ? ORDER BY s.user_id LIMIT ?",
+        )
+        .bind(after.map_or("", UserId::as_str))
+        .bind(i64::from(limit))
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|row| {
+                let user: String = row.try_get("user_id")?;
+                let active = match row.try_get::<Option<i64>, _>("version")? {
+                    None => None,
+                    Some(version) => {
+                        let verdict: String = row.try_get("v_verdict")?;
+                        Some(VersionRow {
+                            version,
+                            trained_at: rows::timestamp(row, "trained_at")?,
+                            published: row.try_get::<i64, _>("published")? == 1,
+                            verdict: rows::verdict(&verdict)?,
+                            reasons: rows::json(row, "v_reasons")?,
+                            feedback_events: row.try_get("v_events")?,
+                            consistency_ratio: row.try_get("v_ratio")?,
+                            policy: rows::policy(row)?,
+                            report: rows::json(row, "report")?,
+                        })
+                    }
+                };
+                Ok(UserSummaryRow {
+                    user_id: UserId::parse(&user)
+                        .map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    feedback_events: row.try_get("feedback_events")?,
+                    gate: rows::gate_state(row)?,
+                    active,
+                })
+            })
+            .collect()
+    }
+
+    async fn demonstrations(
+        &self,
+        users: &[UserId],
+    ) -> Result<Vec<(UserId, Vec<Demonstration>)>, StoreError> {
+        let ids = rows::to_json(&users.iter().map(UserId::as_str).collect::<Vec<_>>());
+        let rows = sqlx::query(
+            "SELECT user_id, front_gap_m, rear_gap_m, rear_speed_kph, action FROM demonstrations
+             WHERE user_id IN (SELECT value FROM json_each(?)) ORDER BY user_id, seq",
+        )
+        .bind(ids)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out: Vec<(UserId, Vec<Demonstration>)> =
+            users.iter().map(|u| (u.clone(), Vec::new())).collect();
+        for row in &rows {
+            let user: String = row.try_get("user_id")?;
+            if let Some((_, list)) = out.iter_mut().find(|(u, _)| u.as_str() == user) {
+                list.push(Demonstration {
+                    context: rows::context(row)?,
+                    action: rows::action(row)?,
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    async fn users_with_demonstrations(&self, limit: u32) -> Result<Vec<UserId>, StoreError> {
+        let rows =
+            sqlx::query("SELECT DISTINCT user_id FROM demonstrations ORDER BY user_id LIMIT ?")
+                .bind(i64::from(limit))
+                .fetch_all(&self.pool)
+                .await?;
+        rows.iter()
+            .map(|r| {
+                let text: String = r.try_get(0)?;
+                UserId::parse(&text).map_err(|e| StoreError::Corrupt(e.to_string()))
+            })
+            .collect()
+    }
+
+    async fn active_policy(&self, user: &UserId) -> Result<Option<ServedPolicy>, StoreError> {
+        let row = sqlx::query(
+            "SELECT v.version, v.policy FROM user_state s
+             JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
+             WHERE s.user_id = ?",
+        )
+        .bind(user.as_str())
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|r| {
+            Ok(ServedPolicy {
+                version: r.try_get("version")?,
+                policy: rows::policy(&r)?,
+            })
+        })
+        .transpose()
+    }
+
+    async fn active_policies(&self) -> Result<Vec<(UserId, ServedPolicy)>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT s.user_id, v.version, v.policy FROM user_state s
+             JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let user: String = r.try_get("user_id")?;
+                Ok((
+                    UserId::parse(&user).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    ServedPolicy {
+                        version: r.try_get("version")?,
+                        policy: rows::policy(r)?,
+                    },
+                ))
+            })
+            .collect()
+    }
+
+    async fn population_inputs(&self) -> Result<Vec<PopulationInput>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT user_id, trained_through FROM user_state WHERE contributes = 1 ORDER BY user_id",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let user: String = r.try_get(0)?;
+                Ok(PopulationInput {
+                    user_id: UserId::parse(&user)
+                        .map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    covered_seq: r.try_get(1)?,
+                })
+            })
+            .collect()
+    }
+
+    async fn pooled_feedback(
+        &self,
+        inputs: &[PopulationInput],
+    ) -> Result<Vec<(String, Feedback)>, StoreError> {
+        let pairs: Vec<(&str, i64)> = inputs
+            .iter()
+            .map(|i| (i.user_id.as_str(), i.covered_seq))
+            .collect();
+        let rows = sqlx::query(
+            "SELECT f.user_id, f.event_id, f.front_gap_m, f.rear_gap_m, f.rear_speed_kph, f.action,
+                    f.reward
+             FROM json_each(?) j
+             JOIN feedback f ON f.user_id = json_extract(j.value, '$[0]')
+                            AND f.seq <= json_extract(j.value, '$[1]')
+             ORDER BY f.seq",
+        )
+        .bind(rows::to_json(&pairs))
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let user: String = r.try_get("user_id")?;
+                let event: String = r.try_get("event_id")?;
+                Ok((
+                    format!("{user}/{event}"),
+                    Feedback {
+                        context: rows::context(r)?,
+                        action: rows::action(r)?,
+                        reward: rows::reward(r)?,
+                    },
+                ))
+            })
+            .collect()
+    }
+
+    async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError> {
+        match self.write(Op::Population(Box::new(record))).await? {
+            Done::Population(v) => Ok(v),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn population_model(&self) -> Result<PopulationRow, StoreError> {
+        let rows = sqlx::query(
+            "SELECT version, trained_at, published, verdict, reasons, contributors, fingerprint,
+                    feedback_events, policy, report
+             FROM population_versions
+             WHERE version = (SELECT MAX(version) FROM population_versions)
+                OR version = (SELECT MAX(version) FROM population_versions WHERE published = 1)
+             ORDER BY version",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out = PopulationRow::default();
+        for r in &rows {
+            let verdict: String = r.try_get("verdict")?;
+            let v = PopulationVersion {
+                version: r.try_get("version")?,
+                published: r.try_get::<i64, _>("published")? == 1,
+                contributors: rows::json(r, "contributors")?,
+                fingerprint: r.try_get("fingerprint")?,
+                feedback_events: r.try_get("feedback_events")?,
+                verdict: rows::verdict(&verdict)?,
+                reasons: rows::json(r, "reasons")?,
+                policy: rows::policy(r)?,
+                report: rows::json(r, "report")?,
+                trained_at: rows::timestamp(r, "trained_at")?,
+            };
+            if v.published {
+                out.active = Some(v.clone());
+            }
+            out.latest = Some(v);
+        }
+        Ok(out)
+    }
+}

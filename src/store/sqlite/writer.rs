@@ -1,0 +1,185 @@
+//! Group commit: one task owns the only writing connection, takes every write request that is
+//! waiting, runs them in one transaction, commits once, and only then answers each request.
+//!
+//! One writer means no "database is locked" between our own writers; one commit per batch
+//! means one fsync per batch, however many requests it carries.
+
+use std::sync::Arc;
+
+use sqlx::{Connection, SqliteConnection};
+use tokio::sync::{mpsc, oneshot};
+
+use super::writes;
+use crate::domain::ids::UserId;
+use crate::store::types::{
+    Appended, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationRecord,
+    StoredDemonstration, StoredFeedback,
+};
+use crate::store::{Change, ChangeSink, StoreError};
+
+/// A write request.
+pub enum Op {
+    /// Append feedback and mark the user.
+    Feedback(Box<NewFeedback>),
+    /// Append a demonstration.
+    Demonstration(Box<NewDemonstration>),
+    /// Erase a user.
+    Erase(UserId),
+    /// Record a gate run.
+    Gate(Box<GateRecord>),
+    /// Record a failed retrain.
+    Failure {
+        /// The user.
+        user: UserId,
+        /// Their incarnation at claim time.
+        incarnation: i64,
+        /// What went wrong.
+        error: String,
+        /// When to retry, ms.
+        retry_at_ms: i64,
+    },
+    /// Record a population candidate.
+    Population(Box<PopulationRecord>),
+    /// Create (if needed) and read the decision secret.
+    Secret(Vec<u8>),
+}
+
+/// A write's result.
+pub enum Done {
+    /// See [`Op::Feedback`].
+    Feedback(Appended<StoredFeedback>),
+    /// See [`Op::Demonstration`].
+    Demonstration(Appended<StoredDemonstration>),
+    /// See [`Op::Erase`].
+    Erased(bool),
+    /// See [`Op::Gate`].
+    Gate(GateRecorded),
+    /// See [`Op::Failure`].
+    Unit,
+    /// See [`Op::Population`].
+    Population(i64),
+    /// See [`Op::Secret`].
+    Secret(Vec<u8>),
+}
+
+/// A queued request and where to send its result.
+pub struct Request {
+    op: Op,
+    reply: oneshot::Sender<Result<Done, StoreError>>,
+}
+
+/// The sending side, held by the store.
+#[derive(Clone)]
+pub struct WriterHandle {
+    tx: mpsc::Sender<Request>,
+}
+
+impl WriterHandle {
+    /// Queues `op` and waits until its batch has committed.
+    pub async fn submit(&self, op: Op) -> Result<Done, StoreError> {
+        let (reply, answer) = oneshot::channel();
+        self.tx
+            .send(Request { op, reply })
+            .await
+            .map_err(|_| StoreError::Closed)?;
+        answer.await.map_err(|_| StoreError::Closed)?
+    }
+}
+
+/// Starts the writer on `conn`; it runs until every [`WriterHandle`] is dropped, committing
+/// what is queued before it stops.
+pub fn spawn(
+    conn: SqliteConnection,
+    sink: Arc<dyn ChangeSink>,
+    max_batch: usize,
+    on_batch: Arc<dyn Fn(usize) + Send + Sync>,
+) -> (WriterHandle, tokio::task::JoinHandle<()>) {
+    let (tx, rx) = mpsc::channel(max_batch * 4);
+    let task = tokio::spawn(run(conn, rx, sink, max_batch, on_batch));
+    (WriterHandle { tx }, task)
+}
+
+async fn run(
+    mut conn: SqliteConnection,
+    mut rx: mpsc::Receiver<Request>,
+    sink: Arc<dyn ChangeSink>,
+    max_batch: usize,
+    on_batch: Arc<dyn Fn(usize) + Send + Sync>,
+) {
+    let mut batch = Vec::with_capacity(max_batch);
+    while rx.recv_many(&mut batch, max_batch).await > 0 {
+        on_batch(batch.len());
+        match commit_batch(&mut conn, &mut batch).await {
+            Ok(results) => {
+                for (request, (done, changes)) in batch.drain(..).zip(results) {
+                    for change in &changes {
+                        sink.apply(change);
+                    }
+                    let _ = request.reply.send(Ok(done));
+                }
+            }
+            Err(e) => {
+                tracing::error!(error = %e, batch.size = batch.len(), "write batch failed; rolled back");
+                for request in batch.drain(..) {
+                    let _ = request
+                        .reply
+                        .send(Err(StoreError::Unavailable(e.to_string())));
+                }
+            }
+        }
+    }
+    let _ = conn.close().await;
+}
+
+type Applied = (Done, Vec<Change>);
+
+async fn commit_batch(
+    conn: &mut SqliteConnection,
+    batch: &mut [Request],
+) -> Result<Vec<Applied>, StoreError> {
+    let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
+    let mut results = Vec::with_capacity(batch.len());
+    for request in batch.iter() {
+        results.push(apply(&mut tx, &request.op).await?);
+    }
+    tx.commit().await?;
+    Ok(results)
+}
+
+async fn apply(conn: &mut SqliteConnection, op: &Op) -> Result<Applied, StoreError> {
+    Ok(match op {
+        Op::Feedback(f) => (
+            Done::Feedback(writes::append_feedback(conn, f).await?),
+            Vec::new(),
+        ),
+        Op::Demonstration(d) => {
+            let (outcome, changes) = writes::append_demonstration(conn, d).await?;
+            (Done::Demonstration(outcome), changes)
+        }
+        Op::Erase(user) => {
+            let (erased, changes) = writes::erase_user(conn, user).await?;
+            (Done::Erased(erased), changes)
+        }
+        Op::Gate(record) => {
+            let (recorded, changes) = writes::record_gate(conn, record).await?;
+            (Done::Gate(recorded), changes)
+        }
+        Op::Failure {
+            user,
+            incarnation,
+            error,
+            retry_at_ms,
+        } => {
+            writes::record_failure(conn, user, *incarnation, error, *retry_at_ms).await?;
+            (Done::Unit, Vec::new())
+        }
+        Op::Population(record) => {
+            let (version, changes) = writes::record_population(conn, record).await?;
+            (Done::Population(version), changes)
+        }
+        Op::Secret(fresh) => (
+            Done::Secret(writes::decision_secret(conn, fresh).await?),
+            Vec::new(),
+        ),
+    })
+}

@@ -1,0 +1,437 @@
+//! The write operations, each run inside the writer's batch transaction.
+//!
+//! They run one after another on the same connection, so a later operation in a batch sees
+//! the earlier ones (two posts of one event id in one batch are a create and a duplicate).
+
+use sqlx::{Row, SqliteConnection};
+
+use super::rows;
+use crate::domain::ids::UserId;
+use crate::domain::timestamp::Timestamp;
+use crate::store::types::{
+    Appended, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationRecord,
+    ServedPolicy, StoredDemonstration, StoredFeedback,
+};
+use crate::store::{Change, StoreError};
+
+/// Errors inside a batch: a database failure aborts the whole batch.
+pub type WriteResult<T> = Result<T, StoreError>;
+
+/// Versions kept per user (the active one is kept regardless).
+const VERSIONS_KEPT: i64 = 50;
+
+/// The user's incarnation, creating the user if needed.
+async fn ensure_user(
+    conn: &mut SqliteConnection,
+    user: &UserId,
+    now: &Timestamp,
+) -> WriteResult<i64> {
+    if let Some(row) = sqlx::query("SELECT incarnation FROM users WHERE user_id = ?")
+        .bind(user.as_str())
+        .fetch_optional(&mut *conn)
+        .await?
+    {
+        return Ok(row.try_get(0)?);
+    }
+    let next: i64 = sqlx::query(
+        "INSERT INTO meta (key, value) VALUES ('incarnation', 1)
+         ON CONFLICT (key) DO UPDATE SET value = value + 1 RETURNING value",
+    )
+    .fetch_one(&mut *conn)
+    .await?
+    .try_get(0)?;
+    sqlx::query("INSERT INTO users (user_id, incarnation, created_at) VALUES (?, ?, ?)")
+        .bind(user.as_str())
+        .bind(next)
+        .bind(now.to_rfc3339())
+        .execute(&mut *conn)
+        .await?;
+    sqlx::query("INSERT INTO user_state (user_id) VALUES (?)")
+        .bind(user.as_str())
+        .execute(&mut *conn)
+        .await?;
+    Ok(next)
+}
+
+fn stored_feedback(row: &sqlx::sqlite::SqliteRow) -> WriteResult<StoredFeedback> {
+    let source: Option<String> = row.try_get("policy_source")?;
+    Ok(StoredFeedback {
+        event_id: row.try_get("event_id")?,
+        user_id: row.try_get("user_id")?,
+        decision_id: row.try_get("decision_id")?,
+        context: rows::context(row)?,
+        action: rows::action(row)?,
+        reward: rows::reward(row)?,
+        propensity: row.try_get("propensity")?,
+        policy_source: source
+            .as_deref()
+            .and_then(crate::store::types::PolicySource::parse),
+        model_version: row.try_get("model_version")?,
+        occurred_at: rows::timestamp(row, "occurred_at")?,
+        received_at: rows::timestamp(row, "received_at")?,
+    })
+}
+
+pub async fn append_feedback(
+    conn: &mut SqliteConnection,
+    f: &NewFeedback,
+) -> WriteResult<Appended<StoredFeedback>> {
+    let existing = sqlx::query(
+        "SELECT event_id, user_id, decision_id, front_gap_m, rear_gap_m, rear_speed_kph, action,
+                reward, propensity, policy_source, model_version, occurred_at, received_at,
+                fingerprint
+         FROM feedback WHERE user_id = ? AND event_id = ?",
+    )
+    .bind(f.user_id.as_str())
+    .bind(f.event_id.as_str())
+    .fetch_optional(&mut *conn)
+    .await?;
+    if let Some(row) = existing {
+        let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
+        return Ok(if fingerprint == f.fingerprint {
+            Appended::Duplicate(stored_feedback(&row)?)
+        } else {
+            Appended::Conflict(format!(
+                "event_id {} was already stored with other fields",
+                f.event_id
+            ))
+        });
+    }
+    if let Some(decision) = &f.decision_id {
+        let redeemed =
+            sqlx::query("SELECT event_id FROM feedback WHERE user_id = ? AND decision_id = ?")
+                .bind(f.user_id.as_str())
+                .bind(decision)
+                .fetch_optional(&mut *conn)
+                .await?;
+        if let Some(row) = redeemed {
+            let by: String = row.try_get(0)?;
+            return Ok(Appended::Conflict(format!(
+                "the decision was already redeemed by event {by}"
+            )));
+        }
+    }
+    ensure_user(conn, &f.user_id, &f.received_at).await?;
+    let [front, rear, speed] = f.context.values();
+    let seq: i64 = sqlx::query(
+        "INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m, rear_gap_m,
+             rear_speed_kph, action, reward, propensity, policy_source, model_version,
+             occurred_at, received_at, fingerprint)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING seq",
+    )
+    .bind(f.event_id.as_str())
+    .bind(f.user_id.as_str())
+    .bind(f.decision_id.as_deref())
+    .bind(front)
+    .bind(rear)
+    .bind(speed)
+    .bind(f.action.as_str())
+    .bind(f.reward.as_i64())
+    .bind(f.propensity)
+    .bind(f.policy_source.map(|s| s.as_str()))
+    .bind(f.model_version)
+    .bind(f.occurred_at.to_rfc3339())
+    .bind(f.received_at.to_rfc3339())
+    .bind(&f.fingerprint[..])
+    .fetch_one(&mut *conn)
+    .await?
+    .try_get(0)?;
+    let now_ms = f.received_at.unix_ms();
+    sqlx::query(
+        "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq) VALUES (?, ?, ?, ?)
+         ON CONFLICT (user_id) DO UPDATE SET last_ms = excluded.last_ms, last_seq = excluded.last_seq",
+    )
+    .bind(f.user_id.as_str())
+    .bind(now_ms)
+    .bind(now_ms)
+    .bind(seq)
+    .execute(&mut *conn)
+    .await?;
+    Ok(Appended::Created(StoredFeedback {
+        event_id: f.event_id.to_string(),
+        user_id: f.user_id.to_string(),
+        decision_id: f.decision_id.clone(),
+        context: f.context,
+        action: f.action,
+        reward: f.reward,
+        propensity: f.propensity,
+        policy_source: f.policy_source,
+        model_version: f.model_version,
+        occurred_at: f.occurred_at,
+        received_at: f.received_at,
+    }))
+}
+
+pub async fn append_demonstration(
+    conn: &mut SqliteConnection,
+    d: &NewDemonstration,
+) -> WriteResult<(Appended<StoredDemonstration>, Vec<Change>)> {
+    let existing = sqlx::query(
+        "SELECT event_id, user_id, front_gap_m, rear_gap_m, rear_speed_kph, action, occurred_at,
+                received_at, fingerprint
+         FROM demonstrations WHERE user_id = ? AND event_id = ?",
+    )
+    .bind(d.user_id.as_str())
+    .bind(d.event_id.as_str())
+    .fetch_optional(&mut *conn)
+    .await?;
+    if let Some(row) = existing {
+        let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
+        let outcome = if fingerprint == d.fingerprint {
+            Appended::Duplicate(StoredDemonstration {
+                event_id: row.try_get("event_id")?,
+                user_id: row.try_get("user_id")?,
+                context: rows::context(&row)?,
+                action: rows::action(&row)?,
+                occurred_at: rows::timestamp(&row, "occurred_at")?,
+                received_at: rows::timestamp(&row, "received_at")?,
+            })
+        } else {
+            Appended::Conflict(format!(
+                "event_id {} was already stored with other fields",
+                d.event_id
+            ))
+        };
+        return Ok((outcome, Vec::new()));
+    }
+    ensure_user(conn, &d.user_id, &d.received_at).await?;
+    let [front, rear, speed] = d.context.values();
+    sqlx::query(
+        "INSERT INTO demonstrations (event_id, user_id, front_gap_m, rear_gap_m, rear_speed_kph,
+             action, occurred_at, received_at, fingerprint)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+    )
+    .bind(d.event_id.as_str())
+    .bind(d.user_id.as_str())
+    .bind(front)
+    .bind(rear)
+    .bind(speed)
+    .bind(d.action.as_str())
+    .bind(d.occurred_at.to_rfc3339())
+    .bind(d.received_at.to_rfc3339())
+    .bind(&d.fingerprint[..])
+    .execute(&mut *conn)
+    .await?;
+    let stored = StoredDemonstration {
+        event_id: d.event_id.to_string(),
+        user_id: d.user_id.to_string(),
+        context: d.context,
+        action: d.action,
+        occurred_at: d.occurred_at,
+        received_at: d.received_at,
+    };
+    Ok((
+        Appended::Created(stored),
+        vec![Change::DemonstrationsChanged(d.user_id.clone())],
+    ))
+}
+
+pub async fn erase_user(
+    conn: &mut SqliteConnection,
+    user: &UserId,
+) -> WriteResult<(bool, Vec<Change>)> {
+    let deleted = sqlx::query("DELETE FROM users WHERE user_id = ?")
+        .bind(user.as_str())
+        .execute(&mut *conn)
+        .await?
+        .rows_affected();
+    Ok((deleted > 0, vec![Change::Erased(user.clone())]))
+}
+
+pub async fn record_gate(
+    conn: &mut SqliteConnection,
+    r: &GateRecord,
+) -> WriteResult<(GateRecorded, Vec<Change>)> {
+    let user = r.job.user_id.as_str();
+    let state = sqlx::query(
+        "SELECT s.latest_version FROM users u JOIN user_state s USING (user_id)
+         WHERE u.user_id = ? AND u.incarnation = ?",
+    )
+    .bind(user)
+    .bind(r.job.incarnation)
+    .fetch_optional(&mut *conn)
+    .await?;
+    let Some(state) = state else {
+        return Ok((GateRecorded::Gone, Vec::new()));
+    };
+    let latest: i64 = state.try_get(0)?;
+    let passed = r.verdict == crate::learn::gate::Verdict::Passed;
+    let mut changes = Vec::new();
+    let mut version = None;
+    if let Some((policy, report)) = &r.candidate {
+        let v = latest + 1;
+        version = Some(v);
+        sqlx::query(
+            "INSERT INTO model_versions (user_id, version, trained_at, published, verdict, reasons,
+                 feedback_events, consistency_ratio, policy, report)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(user)
+        .bind(v)
+        .bind(r.evaluated_at.to_rfc3339())
+        .bind(i64::from(passed))
+        .bind(rows::verdict_name(r.verdict))
+        .bind(rows::to_json(&r.reasons))
+        .bind(r.feedback_events)
+        .bind(r.consistency_ratio)
+        .bind(rows::to_json(policy))
+        .bind(rows::to_json(report))
+        .execute(&mut *conn)
+        .await?;
+        if passed {
+            changes.push(Change::Published {
+                user_id: r.job.user_id.clone(),
+                policy: ServedPolicy {
+                    version: v,
+                    policy: *policy,
+                },
+            });
+        }
+    }
+    let published_version = version.filter(|_| passed);
+    sqlx::query(
+        "UPDATE user_state SET
+             active_version = COALESCE(?, active_version),
+             latest_version = COALESCE(?, latest_version),
+             verdict = ?, reasons = ?, gate_passed = ?, contributes = ?,
+             consistency_ratio = ?, trained_through = ?, evaluated_at = ?
+         WHERE user_id = ?",
+    )
+    .bind(published_version)
+    .bind(version)
+    .bind(rows::verdict_name(r.verdict))
+    .bind(rows::to_json(&r.reasons))
+    .bind(i64::from(passed))
+    .bind(i64::from(r.contributes))
+    .bind(r.consistency_ratio)
+    .bind(r.job.covered_seq)
+    .bind(r.evaluated_at.to_rfc3339())
+    .bind(user)
+    .execute(&mut *conn)
+    .await?;
+    if let Some(v) = version {
+        sqlx::query(
+            "DELETE FROM model_versions WHERE user_id = ? AND version <= ?
+               AND version IS NOT (SELECT active_version FROM user_state WHERE user_id = ?)",
+        )
+        .bind(user)
+        .bind(v - VERSIONS_KEPT)
+        .bind(user)
+        .execute(&mut *conn)
+        .await?;
+    }
+    clear_mark(conn, &r.job.user_id, r.job.covered_seq, r.job.claimed_ms).await?;
+    Ok((
+        GateRecorded::Recorded {
+            version,
+            published: published_version.is_some(),
+        },
+        changes,
+    ))
+}
+
+/// Removes the mark if no feedback arrived after `covered_seq`; otherwise keeps it, due from
+/// the claim time (no later event can be older than that).
+async fn clear_mark(
+    conn: &mut SqliteConnection,
+    user: &UserId,
+    covered_seq: i64,
+    claimed_ms: i64,
+) -> WriteResult<()> {
+    let deleted = sqlx::query("DELETE FROM retrain_marks WHERE user_id = ? AND last_seq <= ?")
+        .bind(user.as_str())
+        .bind(covered_seq)
+        .execute(&mut *conn)
+        .await?
+        .rows_affected();
+    if deleted == 0 {
+        sqlx::query(
+            "UPDATE retrain_marks SET first_ms = MAX(first_ms, ?), attempts = 0, retry_at_ms = 0,
+                 last_error = NULL WHERE user_id = ?",
+        )
+        .bind(claimed_ms)
+        .bind(user.as_str())
+        .execute(&mut *conn)
+        .await?;
+    }
+    Ok(())
+}
+
+pub async fn record_failure(
+    conn: &mut SqliteConnection,
+    user: &UserId,
+    incarnation: i64,
+    error: &str,
+    retry_at_ms: i64,
+) -> WriteResult<()> {
+    sqlx::query(
+        "UPDATE retrain_marks SET attempts = attempts + 1, retry_at_ms = ?, last_error = ?
+         WHERE user_id = ? AND EXISTS
+             (SELECT 1 FROM users WHERE user_id = ? AND incarnation = ?)",
+    )
+    .bind(retry_at_ms)
+    .bind(error)
+    .bind(user.as_str())
+    .bind(user.as_str())
+    .bind(incarnation)
+    .execute(&mut *conn)
+    .await?;
+    Ok(())
+}
+
+pub async fn record_population(
+    conn: &mut SqliteConnection,
+    r: &PopulationRecord,
+) -> WriteResult<(i64, Vec<Change>)> {
+    let passed = r.verdict == crate::learn::gate::Verdict::Passed;
+    let contributors: Vec<&str> = r.contributors.iter().map(UserId::as_str).collect();
+    let version: i64 = sqlx::query(
+        "INSERT INTO population_versions (version, trained_at, published, verdict, reasons,
+             contributors, fingerprint, feedback_events, policy, report)
+         VALUES ((SELECT COALESCE(MAX(version), 0) + 1 FROM population_versions),
+                 ?, ?, ?, ?, ?, ?, ?, ?, ?)
+         RETURNING version",
+    )
+    .bind(r.trained_at.to_rfc3339())
+    .bind(i64::from(passed))
+    .bind(rows::verdict_name(r.verdict))
+    .bind(rows::to_json(&r.reasons))
+    .bind(rows::to_json(&contributors))
+    .bind(&r.fingerprint[..])
+    .bind(r.feedback_events)
+    .bind(rows::to_json(&r.policy))
+    .bind(rows::to_json(&r.report))
+    .fetch_one(&mut *conn)
+    .await?
+    .try_get(0)?;
+    // Keep the published version and the newest 50 candidates.
+    sqlx::query(
+        "DELETE FROM population_versions WHERE version <= ? AND version IS NOT
+             (SELECT MAX(version) FROM population_versions WHERE published = 1)",
+    )
+    .bind(version - VERSIONS_KEPT)
+    .execute(&mut *conn)
+    .await?;
+    let changes = if passed {
+        vec![Change::PopulationPublished(ServedPolicy {
+            version,
+            policy: r.policy,
+        })]
+    } else {
+        Vec::new()
+    };
+    Ok((version, changes))
+}
+
+pub async fn decision_secret(conn: &mut SqliteConnection, fresh: &[u8]) -> WriteResult<Vec<u8>> {
+    sqlx::query(
+        "INSERT INTO meta (key, value) VALUES ('decision_secret', ?) ON CONFLICT (key) DO NOTHING",
+    )
+    .bind(fresh)
+    .execute(&mut *conn)
+    .await?;
+    let row = sqlx::query("SELECT value FROM meta WHERE key = 'decision_secret'")
+        .fetch_one(&mut *conn)
+        .await?;
+    Ok(row.try_get(0)?)
+}

@@ -1,0 +1,181 @@
+//! The retraining worker: a loop around one testable step, [`Worker::retrain_next`].
+//!
+//! The loop registers for a wake-up before looking for work, so a notification sent while
+//! it looks is not lost; it then sleeps until the next mark falls due, a notification, or
+//! shutdown. Each of the `training_threads` loops trains on a blocking thread, so at most
+//! that many trainings run at once and request threads never do CPU-heavy work.
+
+mod population;
+mod retrain;
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use sha2::{Digest, Sha256};
+use tokio::sync::Notify;
+use tokio_util::sync::CancellationToken;
+
+use crate::domain::ids::UserId;
+use crate::learn::gate::{GateSettings, Verdict};
+use crate::learn::trainer::ValidHyperparams;
+use crate::metrics::Metrics;
+use crate::store::types::RetrainTiming;
+use crate::store::{Store, StoreError};
+
+/// The worker's settings.
+#[derive(Debug, Clone)]
+pub struct WorkerSettings {
+    /// The debounce.
+    pub timing: RetrainTiming,
+    /// Gate thresholds.
+    pub gate: GateSettings,
+    /// Trainer settings.
+    pub hyperparams: ValidHyperparams,
+    /// Share of feedback held out for validation.
+    pub validation_fraction: f64,
+    /// Base seed of every training.
+    pub seed: u64,
+    /// Concurrent trainings.
+    pub training_threads: usize,
+    /// Shortest time between population retrains, ms.
+    pub population_interval_ms: i64,
+    /// Most events in the population model's sample.
+    pub population_max_events: usize,
+    /// Longest sleep when nothing is due, so a mark written by another process is seen.
+    pub poll_interval: Duration,
+}
+
+/// What one step did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Step {
+    /// A user's gate ran.
+    Retrained {
+        /// The user.
+        user_id: UserId,
+        /// The verdict.
+        verdict: Verdict,
+        /// The candidate's version, if one was trained.
+        version: Option<i64>,
+        /// Whether it is now served.
+        published: bool,
+    },
+    /// The user was erased while the job ran; nothing was recorded.
+    UserGone(UserId),
+    /// Training failed or panicked; it will be retried.
+    Failed {
+        /// The user.
+        user_id: UserId,
+        /// What happened.
+        error: String,
+    },
+    /// The population model was retrained.
+    Population {
+        /// Its version.
+        version: i64,
+        /// Its verdict.
+        verdict: Verdict,
+    },
+    /// Nothing to do; the next mark is due at this time (ms), if any.
+    Idle(Option<i64>),
+}
+
+/// The worker; shared by its loops.
+pub struct Worker {
+    store: Arc<dyn Store>,
+    settings: WorkerSettings,
+    metrics: Arc<Metrics>,
+    /// Wakes the loops when feedback arrives.
+    pub notify: Arc<Notify>,
+    /// Users being trained now; claimed under this lock so two loops never take one user.
+    busy: tokio::sync::Mutex<Vec<UserId>>,
+    population: Mutex<population::PopulationState>,
+}
+
+/// A user's training seed: the base seed mixed with a stable hash of the user id.
+pub fn user_seed(base: u64, user: &UserId) -> u64 {
+    let digest = Sha256::digest(user.as_str().as_bytes());
+    let mut head = [0u8; 8];
+    head.copy_from_slice(&digest[..8]);
+    base ^ u64::from_be_bytes(head)
+}
+
+impl Worker {
+    /// A worker over `store`.
+    pub fn new(store: Arc<dyn Store>, settings: WorkerSettings, metrics: Arc<Metrics>) -> Self {
+        Self {
+            store,
+            settings,
+            metrics,
+            notify: Arc::new(Notify::new()),
+            busy: tokio::sync::Mutex::new(Vec::new()),
+            population: Mutex::new(population::PopulationState::default()),
+        }
+    }
+
+    /// Does one unit of work: the most overdue user, else the population model if due.
+    pub async fn retrain_next(&self) -> Result<Step, StoreError> {
+        let step = match self.retrain_user().await? {
+            Step::Idle(next) => match self.retrain_population().await? {
+                population::PopulationCheck::Ran(step) => step,
+                population::PopulationCheck::NotDue(due) => {
+                    Step::Idle(next.into_iter().chain(due).min())
+                }
+            },
+            step => step,
+        };
+        self.metrics.record_step(&step);
+        Ok(step)
+    }
+
+    /// Runs one loop until `shutdown`; a running training finishes before it returns.
+    pub async fn run(self: Arc<Self>, shutdown: CancellationToken) {
+        let mut failures = 0u32;
+        loop {
+            let notified = self.notify.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let wait = match self.retrain_next().await {
+                Ok(Step::Idle(next)) => {
+                    failures = 0;
+                    let now = crate::domain::timestamp::Timestamp::unix_ms_now();
+                    let until = next.map_or(self.settings.poll_interval, |due| {
+                        Duration::from_millis(u64::try_from(due - now).unwrap_or(0))
+                    });
+                    until.min(self.settings.poll_interval)
+                }
+                Ok(_) => {
+                    failures = 0;
+                    Duration::ZERO
+                }
+                Err(e) => {
+                    failures = failures.saturating_add(1);
+                    let backoff = Duration::from_millis(100u64 << failures.min(7));
+                    tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "worker step failed");
+                    backoff
+                }
+            };
+            if shutdown.is_cancelled() {
+                return;
+            }
+            if wait.is_zero() {
+                continue;
+            }
+            tokio::select! {
+                () = shutdown.cancelled() => return,
+                () = &mut notified => {}
+                () = tokio::time::sleep(wait) => {}
+            }
+        }
+    }
+
+    /// Starts `training_threads` loops.
+    pub fn spawn(
+        self: &Arc<Self>,
+        tracker: &tokio_util::task::TaskTracker,
+        shutdown: &CancellationToken,
+    ) {
+        for _ in 0..self.settings.training_threads.max(1) {
+            tracker.spawn(Arc::clone(self).run(shutdown.clone()));
+        }
+    }
+}
