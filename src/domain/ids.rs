@@ -72,6 +72,12 @@ id_type!(
     "An event, unique per user; same alphabet as [`UserId`]."
 );
 
+impl std::borrow::Borrow<str> for UserId {
+    fn borrow(&self) -> &str {
+        &self.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,11 +92,5 @@ mod tests {
         assert_eq!(e.kind, "event_id");
         assert!(e.detail.contains("' '"), "{}", e.detail);
         assert!(UserId::parse("ü").is_err());
-    }
-}
-
-impl std::borrow::Borrow<str> for UserId {
-    fn borrow(&self) -> &str {
-        &self.0
     }
 }

@@ -35,10 +35,16 @@ pub struct Evaluation {
     pub population: Vec<Option<f64>>,
 }
 
-/// The last evaluation, with the users and generation it was computed for.
+/// The last evaluation, with the users and cache generation it was computed for.
 #[derive(Default)]
 pub struct EvaluationCache {
-    last: Mutex<Option<(Vec<UserId>, u64, Arc<Evaluation>)>>,
+    last: Mutex<Option<Cached>>,
+}
+
+struct Cached {
+    users: Vec<UserId>,
+    generation: u64,
+    evaluation: Arc<Evaluation>,
 }
 
 fn parse_users(text: &str) -> Result<Vec<UserId>, ApiError> {
@@ -93,10 +99,11 @@ pub async fn evaluation(
             .last
             .lock()
             .unwrap_or_else(|p| p.into_inner());
-        if let Some((u, g, e)) = last.as_ref() {
-            if *u == users && *g == generation {
-                return Ok(Json((**e).clone()));
-            }
+        if let Some(c) = last.as_ref()
+            && c.users == users
+            && c.generation == generation
+        {
+            return Ok(Json((*c.evaluation).clone()));
         }
     }
     let demos = state.store.demonstrations(&users).await?;
@@ -125,7 +132,11 @@ pub async fn evaluation(
         .evaluation
         .last
         .lock()
-        .unwrap_or_else(|p| p.into_inner()) = Some((users, generation, Arc::clone(&evaluation)));
+        .unwrap_or_else(|p| p.into_inner()) = Some(Cached {
+        users,
+        generation,
+        evaluation: Arc::clone(&evaluation),
+    });
     Ok(Json((*evaluation).clone()))
 }
 

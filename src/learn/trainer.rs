@@ -279,12 +279,13 @@ struct Curve {
 
 impl Curve {
     fn wants(&self, step: u32) -> bool {
-        step % self.stride == 0
+        step.is_multiple_of(self.stride)
     }
 
     fn push(&mut self, point: CurvePoint) {
         if self.points.len() == self.limit {
-            self.points.retain(|p| p.step % (2 * self.stride) == 0);
+            self.points
+                .retain(|p| p.step.is_multiple_of(2 * self.stride));
             self.stride *= 2;
             if !self.wants(point.step) {
                 return;
@@ -299,7 +300,8 @@ impl Curve {
             return;
         }
         if self.points.len() == self.limit {
-            self.points.retain(|p| p.step % (2 * self.stride) == 0);
+            self.points
+                .retain(|p| p.step.is_multiple_of(2 * self.stride));
             self.stride *= 2;
         }
         self.points.push(last);

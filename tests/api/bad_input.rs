@@ -1,0 +1,272 @@
+//! Bad input gets a clear 4xx problem+json and stores nothing.
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use crate::helpers::{ctx, spawn_app};
+
+fn good_ctx() -> Value {
+    ctx(50.0, 30.0, 90.0)
+}
+
+fn with(mut v: Value, pointer: &str, replacement: Value) -> Value {
+    *v.pointer_mut(pointer).unwrap() = replacement;
+    v
+}
+
+fn without(mut v: Value, parent: &str, key: &str) -> Value {
+    v.pointer_mut(parent)
+        .unwrap()
+        .as_object_mut()
+        .unwrap()
+        .remove(key);
+    v
+}
+
+#[tokio::test]
+async fn bad_bodies_are_refused_with_the_field_named_and_nothing_is_stored() {
+    let app = spawn_app().await;
+    let decision = json!({"context": good_ctx()});
+    let feedback =
+        json!({"reward": 1, "context": good_ctx(), "action": "lane_keep", "event_id": "e"});
+    let demo = json!({"context": good_ctx(), "action": "lane_keep"});
+    let d = "/v1/users/u/decisions";
+    let f = "/v1/users/u/feedback";
+    let m = "/v1/users/u/demonstrations";
+    let cases: Vec<(&str, Value, &str)> = vec![
+        (d, json!({}), "/context"),
+        (
+            d,
+            without(decision.clone(), "/context", "rear_gap_m"),
+            "/context/rear_gap_m",
+        ),
+        (
+            d,
+            with(decision.clone(), "/context/front_gap_m", json!("50")),
+            "/context/front_gap_m",
+        ),
+        (
+            d,
+            with(decision.clone(), "/context/front_gap_m", json!(-0.1)),
+            "/context/front_gap_m",
+        ),
+        (
+            d,
+            with(decision.clone(), "/context/rear_gap_m", json!(1000.5)),
+            "/context/rear_gap_m",
+        ),
+        (
+            d,
+            with(decision.clone(), "/context/rear_speed_kph", json!(401)),
+            "/context/rear_speed_kph",
+        ),
+        (
+            d,
+            with(decision.clone(), "/context/rear_speed_kph", json!(null)),
+            "/context/rear_speed_kph",
+        ),
+        (
+            d,
+            with(decision.clone(), "/context/rear_speed_kph", json!([1])),
+            "/context/rear_speed_kph",
+        ),
+        (
+            d,
+            with(
+                decision.clone(),
+                "/context",
+                json!({"front_gap_m": 1, "rear_gap_m": 1, "rear_speed_kph": 1, "lane": 2}),
+            ),
+            "/context/lane",
+        ),
+        (
+            d,
+            with(decision.clone(), "/context", json!("x")),
+            "/context",
+        ),
+        (
+            d,
+            json!({"context": good_ctx(), "explore": "yes"}),
+            "/explore",
+        ),
+        (d, json!({"context": good_ctx(), "extra": 1}), "/extra"),
+        (d, json!([1, 2]), ""),
+        (f, without(feedback.clone(), "", "reward"), "/reward"),
+        (f, with(feedback.clone(), "/reward", json!(0)), "/reward"),
+        (f, with(feedback.clone(), "/reward", json!("1")), "/reward"),
+        (f, with(feedback.clone(), "/reward", json!(2)), "/reward"),
+        (
+            f,
+            with(feedback.clone(), "/action", json!("left")),
+            "/action",
+        ),
+        (f, with(feedback.clone(), "/action", json!(0)), "/action"),
+        (f, without(feedback.clone(), "", "action"), "/action"),
+        (f, without(feedback.clone(), "", "context"), "/context"),
+        (
+            f,
+            with(feedback.clone(), "/context/rear_gap_m", json!(-3)),
+            "/context/rear_gap_m",
+        ),
+        (
+            f,
+            with(feedback.clone(), "/event_id", json!("has space")),
+            "/event_id",
+        ),
+        (
+            f,
+            with(feedback.clone(), "/event_id", json!("x".repeat(129))),
+            "/event_id",
+        ),
+        (
+            f,
+            with(feedback.clone(), "/event_id", json!(7)),
+            "/event_id",
+        ),
+        (
+            f,
+            json!({"reward": 1, "event_id": "e", "occurred_at": "yesterday", "context": good_ctx(), "action": "lane_keep"}),
+            "/occurred_at",
+        ),
+        (f, json!({"reward": 1}), ""),
+        (m, without(demo.clone(), "", "action"), "/action"),
+        (
+            m,
+            with(demo.clone(), "/context/front_gap_m", json!(true)),
+            "/context/front_gap_m",
+        ),
+        (
+            m,
+            json!({"context": good_ctx(), "action": "lane_keep", "reward": 1}),
+            "/reward",
+        ),
+    ];
+    for (path, body, pointer) in cases {
+        let (status, problem) = app.post(path, &body).await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{path} {body}: {problem}"
+        );
+        assert_eq!(problem["status"], 422);
+        assert_eq!(problem["type"], "urn:tactician:problem:validation");
+        let pointers: Vec<&str> = problem["errors"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["pointer"].as_str().unwrap())
+            .collect();
+        assert!(
+            pointers.contains(&pointer),
+            "{path} {body}: expected {pointer} in {pointers:?}"
+        );
+    }
+    assert_eq!(
+        app.get("/v1/users").await.1["users"],
+        json!([]),
+        "a refused request stored something"
+    );
+}
+
+#[tokio::test]
+async fn malformed_wrong_type_oversized_and_misrouted_requests_get_their_status() {
+    let app = spawn_app().await;
+    let path = "/v1/users/u/feedback";
+    let cases: Vec<(&str, &str, Vec<u8>, StatusCode)> = vec![
+        (
+            path,
+            "application/json",
+            b"{".to_vec(),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            path,
+            "application/json",
+            b"".to_vec(),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            path,
+            "application/json",
+            b"{\"reward\": 1e999}".to_vec(),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            path,
+            "application/json",
+            b"{\"reward\": NaN}".to_vec(),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            path,
+            "text/plain",
+            b"{}".to_vec(),
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        ),
+        (path, "", b"{}".to_vec(), StatusCode::UNSUPPORTED_MEDIA_TYPE),
+        (
+            path,
+            "application/json",
+            vec![b' '; 70 * 1024],
+            StatusCode::PAYLOAD_TOO_LARGE,
+        ),
+        (
+            "/v1/decisions/batch",
+            "application/json",
+            vec![b' '; 1100 * 1024],
+            StatusCode::PAYLOAD_TOO_LARGE,
+        ),
+        (
+            "/v1/users/bad%20id/feedback",
+            "application/json",
+            b"{}".to_vec(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "/v1/users/%FF/decisions",
+            "application/json",
+            b"{}".to_vec(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "/v1/nothing",
+            "application/json",
+            b"{}".to_vec(),
+            StatusCode::NOT_FOUND,
+        ),
+        (
+            "/v1/users",
+            "application/json",
+            b"{}".to_vec(),
+            StatusCode::METHOD_NOT_ALLOWED,
+        ),
+    ];
+    for (path, content_type, body, expected) in cases {
+        let (status, ct, problem) = app.post_raw(path, content_type, body).await;
+        assert_eq!(status, expected, "{path} {content_type}: {problem}");
+        assert_eq!(ct, "application/problem+json", "{path}");
+        assert_eq!(problem["status"], expected.as_u16());
+        assert!(problem["detail"].as_str().is_some_and(|d| !d.is_empty()));
+    }
+    let long_user = format!("/v1/users/{}/model", "a".repeat(129));
+    assert_eq!(
+        app.get(&long_user).await.0,
+        StatusCode::UNPROCESSABLE_ENTITY
+    );
+    for query in [
+        "/v1/users?limit=0",
+        "/v1/users?limit=501",
+        "/v1/users?limit=x",
+        "/v1/users?cursor=a%20b",
+        "/v1/evaluation?users=a,a",
+        "/v1/evaluation?users=a,,b",
+    ] {
+        let (status, problem) = app.get(query).await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{query}: {problem}"
+        );
+    }
+    assert_eq!(app.get("/v1/users").await.1["users"], json!([]));
+}

@@ -1,0 +1,70 @@
+//! The decision endpoints.
+
+use reqwest::StatusCode;
+use serde_json::json;
+
+use crate::helpers::{ctx, spawn_app};
+
+#[tokio::test]
+async fn a_user_with_no_data_gets_the_default_and_is_not_created() {
+    let app = spawn_app().await;
+    let d = app.decide("nobody", ctx(50.0, 30.0, 90.0), false).await;
+    assert_eq!(d["action"], "lane_keep");
+    assert!(d["scores"].is_null());
+    assert_eq!(d["propensity"], 1.0);
+    assert_eq!(
+        d["policy"],
+        json!({"source": "default", "model_version": null})
+    );
+    assert_eq!(app.model("nobody").await.0, StatusCode::NOT_FOUND);
+    let (_, users) = app.get("/v1/users").await;
+    assert_eq!(users["users"], json!([]));
+}
+
+#[tokio::test]
+async fn exploring_picks_both_arms_with_propensity_one_half() {
+    let app = spawn_app().await;
+    let mut seen = std::collections::HashSet::new();
+    for _ in 0..40 {
+        let d = app.decide("u", ctx(50.0, 30.0, 90.0), true).await;
+        assert_eq!(d["propensity"], 0.5);
+        seen.insert(d["action"].as_str().unwrap().to_string());
+    }
+    assert_eq!(seen.len(), 2, "40 explored decisions all took one arm");
+}
+
+#[tokio::test]
+async fn the_batch_answers_in_order_and_one_bad_query_rejects_it_whole() {
+    let app = spawn_app().await;
+    let queries: Vec<_> = (0..5)
+        .map(|i| json!({"user_id": format!("u{i}"), "context": ctx(50.0, 30.0, 90.0)}))
+        .collect();
+    let (status, body) = app
+        .post("/v1/decisions/batch", &json!({"queries": queries}))
+        .await;
+    assert_eq!(status, StatusCode::OK);
+    let users: Vec<_> = body["decisions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["user_id"].clone())
+        .collect();
+    assert_eq!(users, ["u0", "u1", "u2", "u3", "u4"]);
+    let (status, body) = app
+        .post("/v1/decisions/batch", &json!({"queries": []}))
+        .await;
+    assert_eq!((status, body), (StatusCode::OK, json!({"decisions": []})));
+
+    let mut bad = queries.clone();
+    bad[3]["context"]["rear_gap_m"] = json!(-5);
+    let (status, p) = app
+        .post("/v1/decisions/batch", &json!({"queries": bad}))
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(p["errors"][0]["pointer"], "/queries/3/context/rear_gap_m");
+    let too_many: Vec<_> = (0..1001).map(|_| queries[0].clone()).collect();
+    let (status, p) = app
+        .post("/v1/decisions/batch", &json!({"queries": too_many}))
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{p}");
+}

@@ -1,0 +1,60 @@
+//! Stopping and starting the server on the same file keeps everything.
+
+use reqwest::StatusCode;
+use serde_json::json;
+use tactician::config::Role;
+use tactician::sim::subjects::PANEL;
+
+use crate::helpers::{ctx_json, session, spawn_app, start, test_settings};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn events_models_versions_and_pending_retrains_survive_a_restart() {
+    let app = spawn_app().await;
+    let s = session(&PANEL[0], 3);
+    app.post_session("keeper", &s).await;
+    let before = app.settled_model("keeper").await;
+    assert_eq!(before["active_version"], 1);
+    let (db_path, dir) = app.stop().await;
+
+    // An API-only process stores feedback but does not retrain it: the mark stays pending.
+    let mut api_only = test_settings(&db_path);
+    api_only.role = Role::Api;
+    let app = start(api_only, db_path.clone()).await;
+    for (i, demo) in s.test_set.iter().take(30).enumerate() {
+        let body = json!({"event_id": format!("late-{i}"), "reward": 1,
+                          "context": ctx_json(&demo.context), "action": demo.action.as_str()});
+        assert_eq!(app.feedback("keeper", body).await.0, StatusCode::CREATED);
+    }
+    let (_, pending) = app.model("keeper").await;
+    assert_eq!(pending["pending_retrain"], true);
+    assert_eq!(pending["feedback_events"], 210);
+    let d = app
+        .decide("keeper", ctx_json(&s.test_set[0].context), false)
+        .await;
+    assert_eq!(
+        d["policy"],
+        json!({"source": "personal", "model_version": 1})
+    );
+    let (db_path, _) = app.stop().await;
+
+    // A full process picks the pending mark up.
+    let app = start(test_settings(&db_path), db_path).await;
+    let after = app.settled_model("keeper").await;
+    assert_eq!(after["feedback_events"], 210);
+    assert_eq!(after["demonstrations"], 48);
+    let (_, versions) = app.get("/v1/users/keeper/model/versions").await;
+    let numbers: Vec<_> = versions["versions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["version"].clone())
+        .collect();
+    assert_eq!(numbers, [2, 1]);
+    assert_eq!(versions["versions"][1]["published"], true);
+    let first_reason = after["gate"]["reasons"][0].as_str().unwrap();
+    assert!(
+        first_reason.starts_with("210 feedback events"),
+        "{first_reason}"
+    );
+    drop(dir);
+}
