@@ -9,6 +9,7 @@
 mod bad_input;
 mod concurrency;
 mod decisions;
+mod docs;
 mod erasure;
 mod feedback;
 mod helpers;

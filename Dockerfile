@@ -1,0 +1,22 @@
+# Multi-stage build. The build stage runs exactly the README's build command; .ci/run runs
+# this stage's RUN lines in a fresh clone, so the file cannot drift from what works.
+FROM rust:1-bookworm AS build
+WORKDIR /src
+COPY . .
+RUN cargo build --release --locked
+
+FROM debian:bookworm-slim
+RUN useradd --system --uid 10001 --home-dir /data tactician \
+    && mkdir -p /data && chown tactician /data
+COPY --from=build /src/target/release/tactician /usr/local/bin/tactician
+USER tactician
+WORKDIR /data
+VOLUME /data
+ENV TACTICIAN_LISTEN=0.0.0.0:8080 \
+    TACTICIAN_DATABASE_URL=sqlite:///data/tactician.db \
+    TACTICIAN_LOG_FORMAT=json
+EXPOSE 8080
+HEALTHCHECK --interval=10s --timeout=5s --retries=3 \
+    CMD ["tactician", "healthcheck", "--url", "http://127.0.0.1:8080"]
+ENTRYPOINT ["tactician"]
+CMD ["serve"]
