@@ -10,13 +10,19 @@ use tokio::sync::Notify;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::config::{Role, ServeArgs};
+use crate::auth::Role;
+use crate::auth::registry::{ENV_ADMIN_ID, REFRESH_INTERVAL, TokenRegistry};
+use crate::config::ServeArgs;
+use crate::domain::timestamp::Timestamp;
+use crate::http::EdgeSettings;
+use crate::http::auth::TokenRateLimit;
 use crate::http::evaluation::EvaluationCache;
 use crate::metrics::Metrics;
 use crate::serving::cache::PolicyCache;
 use crate::serving::decide::Decider;
 use crate::serving::token::TokenKey;
 use crate::store::sqlite::{SqliteSettings, SqliteStore};
+use crate::store::types::NewToken;
 use crate::store::{ChangeSink, Store};
 use crate::worker::Worker;
 
@@ -37,6 +43,10 @@ pub struct AppState {
     pub settings: Arc<HttpSettings>,
     /// The last evaluation matrix.
     pub evaluation: Arc<EvaluationCache>,
+    /// Active API tokens.
+    pub tokens: Arc<TokenRegistry>,
+    /// Per-token rate limit, when configured.
+    pub rate_limit: Option<Arc<TokenRateLimit>>,
 }
 
 /// Settings the handlers use.
@@ -98,6 +108,48 @@ pub async fn run(
         u64::from_le_bytes(seed),
     ));
 
+    let tokens = Arc::new(TokenRegistry::new(
+        args.listen.ip().is_loopback() || args.allow_anonymous,
+    ));
+    if let Some(secret) = &args.admin_token {
+        if secret.chars().count() < 16 {
+            return Err(AppError::Settings(
+                "TACTICIAN_ADMIN_TOKEN must be at least 16 characters".into(),
+            ));
+        }
+        store
+            .create_token(NewToken {
+                id: ENV_ADMIN_ID.to_string(),
+                name: "TACTICIAN_ADMIN_TOKEN".to_string(),
+                role: Role::Admin,
+                user_id: None,
+                secret_hash: crate::auth::token::hash(secret),
+                created_at: Timestamp::now(),
+            })
+            .await?;
+    }
+    tokens.refresh(store.as_ref()).await?;
+    if tokens.is_open() {
+        if args.listen.ip().is_loopback() {
+            tracing::warn!("no API token exists: serving without authentication on loopback only");
+        } else {
+            tracing::warn!(
+                "no API token exists: serving without authentication (--allow-anonymous)"
+            );
+        }
+    } else if store
+        .list_tokens()
+        .await?
+        .iter()
+        .all(|t| t.revoked_at.is_some())
+        && !args.listen.ip().is_loopback()
+    {
+        return Err(AppError::Settings(format!(
+            "refusing to serve {} without API tokens: create one with `tactician token create --role admin`, set TACTICIAN_ADMIN_TOKEN, or pass --allow-anonymous",
+            args.listen
+        )));
+    }
+
     if let Some(p) = store.population_model().await?.active {
         cache.load_population(crate::store::types::ServedPolicy {
             version: p.version,
@@ -106,13 +158,18 @@ pub async fn run(
     }
     let tracker = TaskTracker::new();
     tracker.spawn(warm(Arc::clone(&store), Arc::clone(&cache)));
+    tracker.spawn(refresh_tokens(
+        Arc::clone(&store),
+        Arc::clone(&tokens),
+        shutdown.clone(),
+    ));
 
     let worker = Arc::new(Worker::new(
         Arc::clone(&store),
         worker_settings,
         Arc::clone(&metrics),
     ));
-    if args.role != Role::Api {
+    if args.role != crate::config::Role::Api {
         worker.spawn(&tracker, &shutdown);
     }
     let state = AppState {
@@ -125,16 +182,23 @@ pub async fn run(
             decision_ttl_ms: (args.decision_ttl_secs * 1000) as i64,
         }),
         evaluation: Arc::new(EvaluationCache::default()),
+        tokens,
+        rate_limit: TokenRateLimit::new(args.rate_limit_per_second).map(Arc::new),
     };
     let address = listener.local_addr()?;
-    let served = if args.role == Role::Worker {
+    let served = if args.role == crate::config::Role::Worker {
         tracing::info!("worker only: not serving HTTP");
         drop(listener);
         shutdown.cancelled().await;
         Ok(())
     } else {
         tracing::info!(%address, "listening");
-        let app = crate::http::router(state, Duration::from_secs(args.request_timeout_secs.max(1)));
+        let edge = EdgeSettings {
+            request_timeout: Duration::from_secs(args.request_timeout_secs.max(1)),
+            max_concurrent_requests: args.max_concurrent_requests,
+            cors_allowed_origins: args.cors_allowed_origins.clone(),
+        };
+        let app = crate::http::router(state, &edge);
         let stop = shutdown.clone();
         axum::serve(listener, app)
             .with_graceful_shutdown(async move { stop.cancelled().await })
@@ -149,6 +213,23 @@ pub async fn run(
     let _ = writer_task.await;
     tracing::info!("stopped");
     served.map_err(AppError::from)
+}
+
+/// Re-reads the tokens whenever any process changes them, until shutdown.
+async fn refresh_tokens(
+    store: Arc<dyn Store>,
+    tokens: Arc<TokenRegistry>,
+    shutdown: CancellationToken,
+) {
+    loop {
+        tokio::select! {
+            () = shutdown.cancelled() => return,
+            () = tokio::time::sleep(REFRESH_INTERVAL) => {}
+        }
+        if let Err(e) = tokens.refresh(store.as_ref()).await {
+            tracing::warn!(error = %e, "could not refresh API tokens");
+        }
+    }
 }
 
 /// Loads every published model into memory, then marks the cache warm.

@@ -27,8 +27,73 @@ pub enum Command {
     Healthcheck(HealthcheckArgs),
     /// Replay the paper's experiment on simulated subjects and print TABLE III.
     Reproduce(ReproduceArgs),
+    /// Manage API tokens in the database (works beside a running server).
+    #[command(subcommand)]
+    Token(TokenCommand),
+    /// Take a consistent online copy of the database (safe while the service runs).
+    Backup(BackupArgs),
     /// Print the OpenAPI document.
     Openapi,
+}
+
+/// `tactician token …`.
+#[derive(Debug, Subcommand)]
+pub enum TokenCommand {
+    /// Create a token and print its secret once.
+    Create {
+        /// The token's role.
+        #[arg(long, value_enum)]
+        role: crate::auth::Role,
+        /// The user an hmi token is bound to.
+        #[arg(long)]
+        user: Option<String>,
+        /// A label for people.
+        #[arg(long, default_value = "")]
+        name: String,
+        /// Database URL.
+        #[arg(
+            long,
+            env = "TACTICIAN_DATABASE_URL",
+            default_value = "sqlite://tactician.db"
+        )]
+        database_url: String,
+    },
+    /// List tokens (never their secrets).
+    List {
+        /// Database URL.
+        #[arg(
+            long,
+            env = "TACTICIAN_DATABASE_URL",
+            default_value = "sqlite://tactician.db"
+        )]
+        database_url: String,
+    },
+    /// Revoke a token; running servers refuse it within a second.
+    Revoke {
+        /// The token id.
+        id: String,
+        /// Database URL.
+        #[arg(
+            long,
+            env = "TACTICIAN_DATABASE_URL",
+            default_value = "sqlite://tactician.db"
+        )]
+        database_url: String,
+    },
+}
+
+/// Settings of `backup`.
+#[derive(Debug, clap::Args)]
+pub struct BackupArgs {
+    /// Where to write the copy (must not exist).
+    pub path: std::path::PathBuf,
+    /// Database URL.
+    #[arg(
+        long,
+        env = "TACTICIAN_DATABASE_URL",
+        default_value = "sqlite://tactician.db"
+    )]
+    pub database_url: String,
 }
 
 /// Settings of `migrate`.
@@ -126,4 +191,78 @@ pub async fn healthcheck(args: &HealthcheckArgs) -> Result<(), Box<dyn std::erro
         )
         .into())
     }
+}
+
+/// Runs a `tactician token` command against the database directly.
+pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Error>> {
+    use crate::store::sqlite::{direct_connection, tokens};
+    use sqlx::Connection;
+    match command {
+        TokenCommand::Create {
+            role,
+            user,
+            name,
+            database_url,
+        } => {
+            let user = user
+                .as_deref()
+                .map(crate::domain::ids::UserId::parse)
+                .transpose()?;
+            crate::auth::registry::check_binding(*role, user.as_ref())?;
+            let issued = crate::auth::token::generate()?;
+            let mut conn = direct_connection(database_url).await?;
+            let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
+            let record = tokens::create(
+                &mut tx,
+                &crate::store::types::NewToken {
+                    id: issued.id.clone(),
+                    name: name.clone(),
+                    role: *role,
+                    user_id: user,
+                    secret_hash: issued.hash,
+                    created_at: crate::domain::timestamp::Timestamp::now(),
+                },
+            )
+            .await?;
+            tx.commit().await?;
+            println!(
+                "id:    {}\nrole:  {}\ntoken: {}",
+                record.id,
+                record.role.as_str(),
+                issued.secret
+            );
+            eprintln!("The token is shown only now; store it safely.");
+        }
+        TokenCommand::List { database_url } => {
+            let mut conn = direct_connection(database_url).await?;
+            println!(
+                "{:<14} {:<10} {:<24} {:<26} {:<26} name",
+                "id", "role", "user", "created_at", "revoked_at"
+            );
+            for t in tokens::list(&mut conn).await? {
+                println!(
+                    "{:<14} {:<10} {:<24} {:<26} {:<26} {}",
+                    t.id,
+                    t.role.as_str(),
+                    t.user_id.as_ref().map_or("-", |u| u.as_str()),
+                    t.created_at,
+                    t.revoked_at
+                        .map_or_else(|| "-".to_string(), |r| r.to_string()),
+                    t.name
+                );
+            }
+        }
+        TokenCommand::Revoke { id, database_url } => {
+            let mut conn = direct_connection(database_url).await?;
+            let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
+            let revoked =
+                tokens::revoke(&mut tx, id, &crate::domain::timestamp::Timestamp::now()).await?;
+            tx.commit().await?;
+            if !revoked {
+                return Err(format!("no active token has id {id:?}").into());
+            }
+            println!("revoked {id}");
+        }
+    }
+    Ok(())
 }

@@ -122,6 +122,21 @@ pub struct ServeArgs {
     /// Most write requests committed in one transaction.
     #[arg(long, env = "TACTICIAN_WRITE_BATCH_MAX", default_value_t = 512)]
     pub write_batch_max: usize,
+    /// Requests handled at once; beyond this they are answered 503 at once (load shedding).
+    #[arg(long, env = "TACTICIAN_MAX_CONCURRENT_REQUESTS", default_value_t = 512)]
+    pub max_concurrent_requests: usize,
+    /// Requests per second allowed to each token (0: no limit).
+    #[arg(long, env = "TACTICIAN_RATE_LIMIT_PER_SECOND", default_value_t = 0)]
+    pub rate_limit_per_second: u32,
+    /// Origins allowed by CORS, comma-separated (none by default).
+    #[arg(long, env = "TACTICIAN_CORS_ALLOWED_ORIGINS", value_delimiter = ',')]
+    pub cors_allowed_origins: Vec<String>,
+    /// Serve without tokens on a non-loopback address while no token exists.
+    #[arg(long, env = "TACTICIAN_ALLOW_ANONYMOUS")]
+    pub allow_anonymous: bool,
+    /// An admin token for containers (at least 16 characters); its hash is stored at start.
+    #[arg(long, env = "TACTICIAN_ADMIN_TOKEN", hide_env_values = true)]
+    pub admin_token: Option<String>,
     /// Reader connections to the database.
     #[arg(long, env = "TACTICIAN_DB_READERS", default_value_t = 4)]
     pub db_readers: u32,

@@ -52,7 +52,25 @@ async fn shutdown_on_signal(token: CancellationToken) {
     token.cancel();
 }
 
+/// A write over the file-size limit raises SIGXFSZ, which would kill the process; with a
+/// handler installed the write fails with EFBIG instead, SQLite rolls back and the request
+/// is answered 503.
+fn survive_file_size_limit() {
+    #[cfg(unix)]
+    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(25)) {
+        Ok(mut signals) => {
+            tokio::spawn(async move {
+                while signals.recv().await.is_some() {
+                    tracing::warn!("a write exceeded the file size limit (SIGXFSZ)");
+                }
+            });
+        }
+        Err(e) => tracing::warn!(error = %e, "cannot handle SIGXFSZ"),
+    }
+}
+
 async fn serve(args: ServeArgs) -> Result<(), Error> {
+    survive_file_size_limit();
     let listener = tokio::net::TcpListener::bind(args.listen).await?;
     let shutdown = CancellationToken::new();
     tokio::spawn(shutdown_on_signal(shutdown.clone()));
@@ -76,6 +94,20 @@ fn main() -> std::process::ExitCode {
         }),
         Command::Healthcheck(args) => runtime().and_then(|rt| rt.block_on(healthcheck(&args))),
         Command::Reproduce(args) => reproduce(&args),
+        Command::Token(command) => {
+            runtime().and_then(|rt| rt.block_on(tactician::cli::token(&command)))
+        }
+        Command::Backup(args) => runtime().and_then(|rt| {
+            rt.block_on(async {
+                let size = tactician::store::sqlite::backup(&args.database_url, &args.path).await?;
+                println!(
+                    "backed up {} to {} ({size} bytes)",
+                    args.database_url,
+                    args.path.display()
+                );
+                Ok(())
+            })
+        }),
         Command::Openapi => {
             print!("{}", tactician::http::openapi_json());
             Ok(())

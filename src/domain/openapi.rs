@@ -72,6 +72,13 @@ impl PartialSchema for Timestamp {
 }
 impl ToSchema for Timestamp {}
 
+impl PartialSchema for super::ids::UserId {
+    fn schema() -> RefOr<Schema> {
+        RefOr::T(Schema::Object(id_schema("A user id.").build()))
+    }
+}
+impl ToSchema for super::ids::UserId {}
+
 /// Schema of a user or event id string.
 pub fn id_schema(description: &str) -> ObjectBuilder {
     ObjectBuilder::new()

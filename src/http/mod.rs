@@ -5,6 +5,7 @@
 //! - [`parse`]: request JSON → domain values, with a pointer for every bad field.
 //! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`ops`]: handlers.
 
+pub mod auth;
 pub mod decisions;
 pub mod error;
 pub mod evaluation;
@@ -13,17 +14,23 @@ pub mod feedback;
 pub mod models;
 pub mod ops;
 pub mod parse;
+pub mod tokens;
 pub mod users;
 
 use std::time::{Duration, Instant};
 
 use axum::Router;
 use axum::body::Body;
+use axum::error_handling::HandleErrorLayer;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::Response;
 use axum::routing::{delete, get, post};
+use tower::ServiceBuilder;
+use tower::limit::GlobalConcurrencyLimitLayer;
+use tower::load_shed::LoadShedLayer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use utoipa::OpenApi;
@@ -59,9 +66,71 @@ pub const BATCH_BODY_LIMIT: usize = 1024 * 1024;
         ops::readyz,
         ops::metrics,
         ops::openapi,
-    )
+        tokens::create,
+        tokens::list,
+        tokens::revoke,
+    ),
+    modifiers(&BearerAuth),
+    components(schemas(error::Problem)),
+    security(("bearer" = []))
 )]
 pub struct ApiDoc;
+
+/// Declares the bearer scheme, and adds to every operation the answers the middleware can
+/// give before its handler runs: `401`, `403` and `429` where a token is needed, `503` (load
+/// shedding, timeout) everywhere.
+struct BearerAuth;
+
+const PUBLIC_PATHS: [&str; 3] = ["/healthz", "/readyz", "/openapi.json"];
+
+impl utoipa::Modify for BearerAuth {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
+        use utoipa::openapi::{ContentBuilder, Ref, ResponseBuilder};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
+        );
+        let problem = |description: &str| {
+            ResponseBuilder::new()
+                .description(description)
+                .content(
+                    "application/problem+json",
+                    ContentBuilder::new()
+                        .schema(Some(Ref::from_schema_name("Problem")))
+                        .build(),
+                )
+                .build()
+        };
+        for (path, item) in openapi.paths.paths.iter_mut() {
+            let public = PUBLIC_PATHS.contains(&path.as_str());
+            for op in [&mut item.get, &mut item.post, &mut item.delete]
+                .into_iter()
+                .flatten()
+            {
+                let responses = &mut op.responses.responses;
+                if !public {
+                    for (code, text) in [
+                        ("401", "Missing, malformed, unknown or revoked bearer token"),
+                        ("403", "The token's role may not call this operation"),
+                        ("429", "The token's rate limit is exceeded; see Retry-After"),
+                    ] {
+                        responses
+                            .entry(code.to_string())
+                            .or_insert_with(|| problem(text).into());
+                    }
+                }
+                responses.entry("503".to_string()).or_insert_with(|| {
+                    problem(
+                        "At capacity, timed out, or the database is unavailable; see Retry-After",
+                    )
+                    .into()
+                });
+            }
+        }
+    }
+}
 
 /// The generated document as pretty JSON, as committed under `openapi/`.
 pub fn openapi_json() -> String {
@@ -74,8 +143,19 @@ pub fn openapi_json() -> String {
         .unwrap_or_default()
 }
 
+/// Limits of the HTTP edge.
+#[derive(Debug, Clone)]
+pub struct EdgeSettings {
+    /// Longest time a request may take.
+    pub request_timeout: Duration,
+    /// Requests handled at once; beyond it requests are shed with `503`.
+    pub max_concurrent_requests: usize,
+    /// Origins allowed by CORS; none by default.
+    pub cors_allowed_origins: Vec<String>,
+}
+
 /// Every route with its middleware.
-pub fn router(state: AppState, request_timeout: Duration) -> Router {
+pub fn router(state: AppState, edge: &EdgeSettings) -> Router {
     let api = Router::new()
         .route("/v1/users/{user_id}/decisions", post(decisions::decide))
         .route(
@@ -100,16 +180,57 @@ pub fn router(state: AppState, request_timeout: Duration) -> Router {
         .route("/readyz", get(ops::readyz))
         .route("/metrics", get(ops::metrics))
         .route("/openapi.json", get(ops::openapi))
+        .route("/v1/tokens", post(tokens::create).get(tokens::list))
+        .route("/v1/tokens/{id}", delete(tokens::revoke))
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            auth::authorize,
+        ))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(BODY_LIMIT));
-    api.layer(middleware::map_response(problem_for_bare_errors))
+    let mut app = api
+        .layer(middleware::map_response(problem_for_bare_errors))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::SERVICE_UNAVAILABLE,
-            request_timeout,
+            edge.request_timeout,
         ))
         .layer(middleware::from_fn_with_state(state.clone(), track))
-        .layer(TraceLayer::new_for_http())
-        .with_state(state)
+        .layer(
+            ServiceBuilder::new()
+                .layer(HandleErrorLayer::new(shed))
+                .layer(LoadShedLayer::new())
+                .layer(GlobalConcurrencyLimitLayer::new(
+                    edge.max_concurrent_requests.max(1),
+                )),
+        )
+        .layer(TraceLayer::new_for_http());
+    if let Some(cors) = cors(&edge.cors_allowed_origins) {
+        app = app.layer(cors);
+    }
+    app.with_state(state)
+}
+
+/// Answers a request the concurrency limit has no room for, at once.
+async fn shed(_: tower::BoxError) -> Response {
+    problem_response(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "the service is at capacity; retry shortly".into(),
+        None,
+    )
+}
+
+fn cors(origins: &[String]) -> Option<CorsLayer> {
+    let origins: Vec<HeaderValue> = origins
+        .iter()
+        .filter_map(|o| HeaderValue::from_str(o.trim()).ok())
+        .collect();
+    (!origins.is_empty()).then(|| {
+        CorsLayer::new()
+            .allow_origin(AllowOrigin::list(origins))
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE])
+            .max_age(Duration::from_secs(600))
+    })
 }
 
 async fn not_found(request: Request) -> Response {

@@ -13,9 +13,10 @@ use async_trait::async_trait;
 use crate::domain::ids::UserId;
 use crate::learn::{Demonstration, Feedback};
 use types::{
-    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationInput,
-    PopulationRecord, PopulationRow, Readiness, RetrainJob, RetrainTiming, ServedPolicy,
-    StoredDemonstration, StoredFeedback, UserModelRow, UserSummaryRow, VersionRow,
+    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken,
+    PopulationInput, PopulationRecord, PopulationRow, Readiness, RetrainJob, RetrainTiming,
+    ServedPolicy, StoredDemonstration, StoredFeedback, TokenRecord, UserModelRow, UserSummaryRow,
+    VersionRow,
 };
 
 /// A store failure. Every variant is the server's problem, not the client's.
@@ -96,6 +97,15 @@ pub trait Store: Send + Sync {
     ) -> Result<Option<Vec<(String, Feedback)>>, StoreError>;
     /// Records a gate run atomically: the candidate, the verdict, the publication, the mark.
     async fn record_gate(&self, record: GateRecord) -> Result<GateRecorded, StoreError>;
+    /// Stores an API token (replacing one with the same id).
+    async fn create_token(&self, token: NewToken) -> Result<TokenRecord, StoreError>;
+    /// Revokes a token; `false` when no active token has this id.
+    async fn revoke_token(&self, id: &str) -> Result<bool, StoreError>;
+    /// Every token, revoked ones included.
+    async fn list_tokens(&self) -> Result<Vec<TokenRecord>, StoreError>;
+    /// Changes with every token change, whichever process made it.
+    async fn tokens_version(&self) -> Result<i64, StoreError>;
+
     /// Users waiting for a retrain.
     async fn pending_retrains(&self) -> Result<i64, StoreError>;
     /// Records a failed retrain and when to retry it.

@@ -361,3 +361,40 @@ pub struct Readiness {
     /// Migrations this build embeds.
     pub migrations_expected: i64,
 }
+
+/// A stored API token (without its secret).
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct TokenRecord {
+    /// Public id.
+    pub id: String,
+    /// A label for people.
+    pub name: String,
+    /// Its role.
+    pub role: crate::auth::Role,
+    /// The user an `hmi` token is bound to.
+    pub user_id: Option<UserId>,
+    /// SHA-256 of the secret.
+    #[serde(skip)]
+    pub secret_hash: Vec<u8>,
+    /// When it was created.
+    pub created_at: Timestamp,
+    /// When it was revoked.
+    pub revoked_at: Option<Timestamp>,
+}
+
+/// A token to store.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewToken {
+    /// Public id.
+    pub id: String,
+    /// A label for people.
+    pub name: String,
+    /// Its role.
+    pub role: crate::auth::Role,
+    /// The bound user.
+    pub user_id: Option<UserId>,
+    /// SHA-256 of the secret.
+    pub secret_hash: [u8; 32],
+    /// When.
+    pub created_at: Timestamp,
+}

@@ -265,3 +265,18 @@ impl TestApp {
             .sum()
     }
 }
+
+impl TestApp {
+    /// GET with a bearer token.
+    pub async fn get_with(&self, path: &str, token: &str) -> (StatusCode, Value) {
+        let r = self
+            .client
+            .get(self.url(path))
+            .bearer_auth(token)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+}

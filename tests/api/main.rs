@@ -6,6 +6,7 @@
     reason = "test helpers panic on a broken fixture, which is the failure"
 )]
 
+mod auth;
 mod bad_input;
 mod concurrency;
 mod decisions;

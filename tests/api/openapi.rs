@@ -34,9 +34,11 @@ async fn the_server_serves_the_committed_document_and_routes_every_operation() {
     assert_eq!(served, committed);
     let doc: Value = serde_json::from_str(&committed).unwrap();
     let paths = doc["paths"].as_object().unwrap();
-    assert_eq!(paths.len(), 14, "{:?}", paths.keys().collect::<Vec<_>>());
+    assert_eq!(paths.len(), 16, "{:?}", paths.keys().collect::<Vec<_>>());
     for (path, ops) in paths {
-        let concrete = path.replace("{user_id}", "openapi-probe");
+        let concrete = path
+            .replace("{user_id}", "openapi-probe")
+            .replace("{id}", "openapi-probe");
         for method in ops.as_object().unwrap().keys() {
             let m = reqwest::Method::from_bytes(method.to_uppercase().as_bytes()).unwrap();
             let mut request = app.client.request(m, app.url(&concrete));
@@ -45,11 +47,13 @@ async fn the_server_serves_the_committed_document_and_routes_every_operation() {
                     .header("content-type", "application/json")
                     .body("{}");
             }
-            let status = request.send().await.unwrap().status();
-            assert!(
-                status != StatusCode::NOT_FOUND || concrete.contains("openapi-probe/model"),
-                "{method} {path} is documented but not routed"
-            );
+            let response = request.send().await.unwrap();
+            let status = response.status();
+            let body: Value = response.json().await.unwrap_or(Value::Null);
+            let unrouted = body["detail"]
+                .as_str()
+                .is_some_and(|d| d.starts_with("no route for"));
+            assert!(!unrouted, "{method} {path} is documented but not routed");
             assert_ne!(status, StatusCode::METHOD_NOT_ALLOWED, "{method} {path}");
             assert!(!status.is_server_error(), "{method} {path}: {status}");
         }

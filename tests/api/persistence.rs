@@ -13,7 +13,10 @@ async fn events_models_versions_and_pending_retrains_survive_a_restart() {
     let s = session(&PANEL[0], 3);
     app.post_session("keeper", &s).await;
     let before = app.settled_model("keeper").await;
-    assert_eq!(before["active_version"], 1);
+    // Retrains may have run while the 180 events arrived; the last one is live.
+    let live = before["active_version"].as_i64().unwrap();
+    let (_, versions) = app.get("/v1/users/keeper/model/versions").await;
+    let kept_before = versions["versions"].as_array().unwrap().len();
     let (db_path, dir) = app.stop().await;
 
     // An API-only process stores feedback but does not retrain it: the mark stays pending.
@@ -33,7 +36,7 @@ async fn events_models_versions_and_pending_retrains_survive_a_restart() {
         .await;
     assert_eq!(
         d["policy"],
-        json!({"source": "personal", "model_version": 1})
+        json!({"source": "personal", "model_version": live})
     );
     let (db_path, _) = app.stop().await;
 
@@ -43,14 +46,16 @@ async fn events_models_versions_and_pending_retrains_survive_a_restart() {
     assert_eq!(after["feedback_events"], 210);
     assert_eq!(after["demonstrations"], 48);
     let (_, versions) = app.get("/v1/users/keeper/model/versions").await;
-    let numbers: Vec<_> = versions["versions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v["version"].clone())
-        .collect();
-    assert_eq!(numbers, [2, 1]);
-    assert_eq!(versions["versions"][1]["published"], true);
+    let listed = versions["versions"].as_array().unwrap();
+    assert_eq!(
+        listed.len(),
+        kept_before + 1,
+        "the pending retrain added one candidate"
+    );
+    assert!(listed[0]["version"].as_i64().unwrap() > live);
+    assert_eq!(listed[0]["feedback_events"], 210);
+    let old = listed.iter().find(|v| v["version"] == live).unwrap();
+    assert_eq!(old["published"], true);
     let first_reason = after["gate"]["reasons"][0].as_str().unwrap();
     assert!(
         first_reason.starts_with("210 feedback events"),

@@ -6,6 +6,7 @@
 //! single group-commit [`writer`].
 
 mod rows;
+pub mod tokens;
 mod writer;
 mod writes;
 
@@ -20,9 +21,10 @@ use sqlx::sqlite::{
 use sqlx::{ConnectOptions, Row};
 
 use super::types::{
-    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationInput,
-    PopulationRecord, PopulationRow, PopulationVersion, Readiness, RetrainJob, RetrainTiming,
-    ServedPolicy, StoredDemonstration, StoredFeedback, UserModelRow, UserSummaryRow, VersionRow,
+    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken,
+    PopulationInput, PopulationRecord, PopulationRow, PopulationVersion, Readiness, RetrainJob,
+    RetrainTiming, ServedPolicy, StoredDemonstration, StoredFeedback, TokenRecord, UserModelRow,
+    UserSummaryRow, VersionRow,
 };
 use super::{ChangeSink, Store, StoreError};
 use crate::domain::ids::UserId;
@@ -72,6 +74,36 @@ pub async fn migrate(url: &str) -> Result<String, StoreError> {
         .await?
         .try_get(0)?;
     Ok(version)
+}
+
+/// A migrated connection of its own, for commands that run beside a live server
+/// (`tactician token`, `tactician backup`).
+pub async fn direct_connection(url: &str) -> Result<sqlx::SqliteConnection, StoreError> {
+    migrate(url).await?;
+    Ok(options(url)?.connect().await?)
+}
+
+/// A consistent online copy of the database at `target` (`VACUUM INTO`), safe while the
+/// service runs; returns the copy's size in bytes.
+pub async fn backup(url: &str, target: &std::path::Path) -> Result<u64, StoreError> {
+    if target.exists() {
+        return Err(StoreError::Unavailable(format!(
+            "{} already exists",
+            target.display()
+        )));
+    }
+    let mut conn = direct_connection(url).await?;
+    let path = target
+        .to_str()
+        .ok_or_else(|| StoreError::Unavailable("backup path is not UTF-8".into()))?;
+    sqlx::query("VACUUM INTO ?")
+        .bind(path)
+        .execute(&mut conn)
+        .await?;
+    let size = std::fs::metadata(target)
+        .map(|m| m.len())
+        .map_err(|e| StoreError::Unavailable(e.to_string()))?;
+    Ok(size)
 }
 
 impl SqliteStore {
@@ -236,6 +268,30 @@ impl Store for SqliteStore {
             Done::Gate(g) => Ok(g),
             _ => Err(unexpected()),
         }
+    }
+
+    async fn create_token(&self, token: NewToken) -> Result<TokenRecord, StoreError> {
+        match self.write(Op::CreateToken(Box::new(token))).await? {
+            Done::Token(t) => Ok(t),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn revoke_token(&self, id: &str) -> Result<bool, StoreError> {
+        match self.write(Op::RevokeToken(id.to_string())).await? {
+            Done::Revoked(r) => Ok(r),
+            _ => Err(unexpected()),
+        }
+    }
+
+    async fn list_tokens(&self) -> Result<Vec<TokenRecord>, StoreError> {
+        let mut conn = self.pool.acquire().await?;
+        tokens::list(&mut conn).await
+    }
+
+    async fn tokens_version(&self) -> Result<i64, StoreError> {
+        let mut conn = self.pool.acquire().await?;
+        tokens::version(&mut conn).await
     }
 
     async fn pending_retrains(&self) -> Result<i64, StoreError> {

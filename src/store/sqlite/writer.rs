@@ -9,11 +9,11 @@ use std::sync::Arc;
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::{mpsc, oneshot};
 
-use super::writes;
+use super::{tokens, writes};
 use crate::domain::ids::UserId;
 use crate::store::types::{
-    Appended, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationRecord,
-    StoredDemonstration, StoredFeedback,
+    Appended, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken, PopulationRecord,
+    StoredDemonstration, StoredFeedback, TokenRecord,
 };
 use crate::store::{Change, ChangeSink, StoreError};
 
@@ -42,6 +42,10 @@ pub enum Op {
     Population(Box<PopulationRecord>),
     /// Create (if needed) and read the decision secret.
     Secret(Vec<u8>),
+    /// Store an API token.
+    CreateToken(Box<NewToken>),
+    /// Revoke an API token.
+    RevokeToken(String),
 }
 
 /// A write's result.
@@ -60,6 +64,10 @@ pub enum Done {
     Population(i64),
     /// See [`Op::Secret`].
     Secret(Vec<u8>),
+    /// See [`Op::CreateToken`].
+    Token(TokenRecord),
+    /// See [`Op::RevokeToken`].
+    Revoked(bool),
 }
 
 /// A queued request and where to send its result.
@@ -181,5 +189,13 @@ async fn apply(conn: &mut SqliteConnection, op: &Op) -> Result<Applied, StoreErr
             Done::Secret(writes::decision_secret(conn, fresh).await?),
             Vec::new(),
         ),
+        Op::CreateToken(t) => (Done::Token(tokens::create(conn, t).await?), Vec::new()),
+        Op::RevokeToken(id) => {
+            let now = crate::domain::timestamp::Timestamp::now();
+            (
+                Done::Revoked(tokens::revoke(conn, id, &now).await?),
+                Vec::new(),
+            )
+        }
     })
 }

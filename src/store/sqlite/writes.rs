@@ -230,6 +230,7 @@ pub async fn erase_user(
     conn: &mut SqliteConnection,
     user: &UserId,
 ) -> WriteResult<(bool, Vec<Change>)> {
+    super::tokens::revoke_for_user(conn, user, &Timestamp::now()).await?;
     let deleted = sqlx::query("DELETE FROM users WHERE user_id = ?")
         .bind(user.as_str())
         .execute(&mut *conn)

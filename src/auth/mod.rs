@@ -1,0 +1,159 @@
+//! Access control: roles, who may call what, and bearer tokens.
+//!
+//! - [`token`]: the token format, secret generation, hashing, constant-time checks.
+//! - [`registry`]: the tokens in memory, refreshed when any process changes them.
+//!
+//! | role | may |
+//! |---|---|
+//! | `fleet` | decisions for any user, the batch endpoint |
+//! | `hmi` | for its one user: feedback, demonstrations, decisions, `GET …/model` |
+//! | `dashboard` | read: models, versions, users, population, evaluation, metrics |
+//! | `admin` | everything, erasure, tokens |
+
+pub mod registry;
+pub mod token;
+
+use serde::{Deserialize, Serialize};
+
+use crate::domain::ids::UserId;
+
+/// A token's role.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    utoipa::ToSchema,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Vehicle fleets: decisions.
+    Fleet,
+    /// An in-car front end, bound to one user.
+    Hmi,
+    /// Read-only dashboards.
+    Dashboard,
+    /// Everything.
+    Admin,
+}
+
+impl Role {
+    /// The stored name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Fleet => "fleet",
+            Self::Hmi => "hmi",
+            Self::Dashboard => "dashboard",
+            Self::Admin => "admin",
+        }
+    }
+
+    /// Parses the stored name.
+    pub fn parse(text: &str) -> Option<Self> {
+        [Self::Fleet, Self::Hmi, Self::Dashboard, Self::Admin]
+            .into_iter()
+            .find(|r| r.as_str() == text)
+    }
+}
+
+/// Who is calling.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Principal {
+    /// No token exists and the server listens on loopback only (or anonymous access was
+    /// allowed explicitly): every operation is allowed.
+    Anonymous,
+    /// A valid token.
+    Token {
+        /// Its id.
+        id: String,
+        /// Its role.
+        role: Role,
+        /// The user an `hmi` token is bound to.
+        user: Option<UserId>,
+    },
+}
+
+/// What an operation needs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Permission {
+    /// No token needed.
+    Public,
+    /// A decision for this user.
+    Decide(UserId),
+    /// The batch endpoint.
+    DecideBatch,
+    /// Writing feedback or demonstrations for this user.
+    WriteUser(UserId),
+    /// Reading this user's model state.
+    ReadUserModel(UserId),
+    /// Any other dashboard read.
+    Read,
+    /// Erasure and tokens.
+    Admin,
+}
+
+impl Principal {
+    /// Whether this caller may do what `needed` describes.
+    pub fn may(&self, needed: &Permission) -> bool {
+        let (role, bound) = match self {
+            Self::Anonymous => return true,
+            Self::Token { role, user, .. } => (*role, user.as_ref()),
+        };
+        match (role, needed) {
+            (_, Permission::Public) | (Role::Admin, _) => true,
+            (Role::Fleet, Permission::Decide(_) | Permission::DecideBatch) => true,
+            (
+                Role::Hmi,
+                Permission::Decide(u) | Permission::WriteUser(u) | Permission::ReadUserModel(u),
+            ) => bound == Some(u),
+            (Role::Dashboard, Permission::ReadUserModel(_) | Permission::Read) => true,
+            _ => false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn token(role: Role, user: Option<&str>) -> Principal {
+        Principal::Token {
+            id: "t".into(),
+            role,
+            user: user.map(|u| UserId::parse(u).unwrap()),
+        }
+    }
+
+    #[test]
+    fn an_hmi_token_reaches_only_its_own_user() {
+        let a = UserId::parse("a").unwrap();
+        let b = UserId::parse("b").unwrap();
+        let hmi = token(Role::Hmi, Some("a"));
+        assert!(hmi.may(&Permission::WriteUser(a.clone())));
+        assert!(hmi.may(&Permission::ReadUserModel(a.clone())));
+        assert!(hmi.may(&Permission::Decide(a)));
+        assert!(!hmi.may(&Permission::WriteUser(b.clone())));
+        assert!(!hmi.may(&Permission::ReadUserModel(b)));
+        assert!(!hmi.may(&Permission::DecideBatch));
+        assert!(!hmi.may(&Permission::Read));
+    }
+
+    #[test]
+    fn roles_follow_the_table() {
+        let u = UserId::parse("u").unwrap();
+        let fleet = token(Role::Fleet, None);
+        let dash = token(Role::Dashboard, None);
+        assert!(fleet.may(&Permission::Decide(u.clone())) && fleet.may(&Permission::DecideBatch));
+        assert!(!fleet.may(&Permission::WriteUser(u.clone())) && !fleet.may(&Permission::Read));
+        assert!(dash.may(&Permission::Read) && dash.may(&Permission::ReadUserModel(u.clone())));
+        assert!(!dash.may(&Permission::Decide(u.clone())) && !dash.may(&Permission::Admin));
+        assert!(token(Role::Admin, None).may(&Permission::Admin));
+        assert!(!fleet.may(&Permission::Admin));
+        assert!(Principal::Anonymous.may(&Permission::Admin));
+    }
+}

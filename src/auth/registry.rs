@@ -1,0 +1,144 @@
+//! The tokens in memory. A background task re-reads them whenever the stored token version
+//! changes, so a revocation made by any process (the API or the CLI) takes effect within
+//! [`REFRESH_INTERVAL`].
+
+use std::collections::HashMap;
+use std::sync::RwLock;
+use std::time::Duration;
+
+use super::token::{matches, split};
+use super::{Principal, Role};
+use crate::domain::ids::UserId;
+use crate::store::types::TokenRecord;
+use crate::store::{Store, StoreError};
+
+/// How often the stored token version is checked.
+pub const REFRESH_INTERVAL: Duration = Duration::from_millis(250);
+
+/// The id under which `TACTICIAN_ADMIN_TOKEN`'s hash is stored.
+pub const ENV_ADMIN_ID: &str = "env-admin";
+
+/// Why a request was not authenticated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum AuthError {
+    /// No `Authorization` header.
+    #[error("this operation needs a bearer token (Authorization: Bearer <token>)")]
+    Missing,
+    /// Not `Bearer <token>`.
+    #[error("the Authorization header must be \"Bearer <token>\"")]
+    Malformed,
+    /// Unknown or revoked.
+    #[error("the bearer token is not valid")]
+    Invalid,
+}
+
+#[derive(Default)]
+struct Snapshot {
+    version: i64,
+    active: HashMap<String, TokenRecord>,
+}
+
+/// Active tokens, and whether anonymous access is allowed while none exists.
+pub struct TokenRegistry {
+    snapshot: RwLock<Snapshot>,
+    anonymous_when_empty: bool,
+}
+
+impl TokenRegistry {
+    /// An empty registry; `anonymous_when_empty` is true on loopback or with
+    /// `--allow-anonymous`.
+    pub fn new(anonymous_when_empty: bool) -> Self {
+        Self {
+            snapshot: RwLock::new(Snapshot {
+                version: -1,
+                active: HashMap::new(),
+            }),
+            anonymous_when_empty,
+        }
+    }
+
+    /// Whether requests without a token are served (no token exists and it is allowed).
+    pub fn is_open(&self) -> bool {
+        self.anonymous_when_empty
+            && self
+                .snapshot
+                .read()
+                .unwrap_or_else(|p| p.into_inner())
+                .active
+                .is_empty()
+    }
+
+    /// Who presents this `Authorization` header.
+    pub fn authenticate(&self, header: Option<&str>) -> Result<Principal, AuthError> {
+        let snapshot = self.snapshot.read().unwrap_or_else(|p| p.into_inner());
+        let Some(header) = header else {
+            return if self.anonymous_when_empty && snapshot.active.is_empty() {
+                Ok(Principal::Anonymous)
+            } else {
+                Err(AuthError::Missing)
+            };
+        };
+        let (scheme, presented) = header.trim().split_once(' ').ok_or(AuthError::Malformed)?;
+        let presented = presented.trim();
+        if !scheme.eq_ignore_ascii_case("bearer") || presented.is_empty() {
+            return Err(AuthError::Malformed);
+        }
+        let found = match split(presented) {
+            Some((id, secret)) => snapshot
+                .active
+                .get(id)
+                .filter(|t| matches(secret, &t.secret_hash)),
+            None => None,
+        };
+        let found = found.or_else(|| {
+            snapshot
+                .active
+                .get(ENV_ADMIN_ID)
+                .filter(|t| matches(presented, &t.secret_hash))
+        });
+        let token = found.ok_or(AuthError::Invalid)?;
+        Ok(Principal::Token {
+            id: token.id.clone(),
+            role: token.role,
+            user: token.user_id.clone(),
+        })
+    }
+
+    /// Re-reads the tokens if their stored version changed.
+    pub async fn refresh(&self, store: &dyn Store) -> Result<(), StoreError> {
+        let version = store.tokens_version().await?;
+        if version
+            == self
+                .snapshot
+                .read()
+                .unwrap_or_else(|p| p.into_inner())
+                .version
+        {
+            return Ok(());
+        }
+        let active: HashMap<String, TokenRecord> = store
+            .list_tokens()
+            .await?
+            .into_iter()
+            .filter(|t| t.revoked_at.is_none())
+            .map(|t| (t.id.clone(), t))
+            .collect();
+        *self.snapshot.write().unwrap_or_else(|p| p.into_inner()) = Snapshot { version, active };
+        Ok(())
+    }
+}
+
+/// Convenience for tests and the CLI: an `hmi` token must name its user, others must not.
+pub fn check_binding(role: Role, user: Option<&UserId>) -> Result<(), String> {
+    match (role, user) {
+        (Role::Hmi, None) => {
+            Err("an hmi token must be bound to a user (--user / \"user_id\")".into())
+        }
+        (Role::Hmi, Some(_)) => Ok(()),
+        (_, Some(_)) => Err(format!(
+            "only hmi tokens are bound to a user, not {}",
+            role.as_str()
+        )),
+        (_, None) => Ok(()),
+    }
+}

@@ -1,0 +1,125 @@
+//! API token rows. These functions take a connection so that the server's writer and the
+//! `tactician token` commands (another process) share them.
+
+use sqlx::sqlite::SqliteRow;
+use sqlx::{Row, SqliteConnection};
+
+use super::rows;
+use crate::auth::Role;
+use crate::domain::ids::UserId;
+use crate::domain::timestamp::Timestamp;
+use crate::store::StoreError;
+use crate::store::types::{NewToken, TokenRecord};
+
+fn bump_version(
+    conn: &mut SqliteConnection,
+) -> impl std::future::Future<Output = Result<sqlx::sqlite::SqliteQueryResult, sqlx::Error>> + '_ {
+    sqlx::query("UPDATE meta SET value = value + 1 WHERE key = 'tokens_version'").execute(conn)
+}
+
+fn record(row: &SqliteRow) -> Result<TokenRecord, StoreError> {
+    let role: String = row.try_get("role")?;
+    let user: Option<String> = row.try_get("user_id")?;
+    let revoked: Option<String> = row.try_get("revoked_at")?;
+    Ok(TokenRecord {
+        id: row.try_get("id")?,
+        name: row.try_get("name")?,
+        role: Role::parse(&role)
+            .ok_or_else(|| StoreError::Corrupt(format!("stored role {role:?}")))?,
+        user_id: user
+            .map(|u| UserId::parse(&u).map_err(|e| StoreError::Corrupt(e.to_string())))
+            .transpose()?,
+        secret_hash: row.try_get("secret_hash")?,
+        created_at: rows::timestamp(row, "created_at")?,
+        revoked_at: revoked
+            .map(|t| Timestamp::parse(&t).map_err(StoreError::Corrupt))
+            .transpose()?,
+    })
+}
+
+/// Stores a token (replacing one with the same id: how `TACTICIAN_ADMIN_TOKEN` is kept current).
+pub async fn create(conn: &mut SqliteConnection, t: &NewToken) -> Result<TokenRecord, StoreError> {
+    sqlx::query(
+        "INSERT INTO api_tokens (id, name, role, user_id, secret_hash, created_at) VALUES (?, ?, ?, ?, ?, ?)
+         ON CONFLICT (id) DO UPDATE SET name = excluded.name, role = excluded.role,
+             user_id = excluded.user_id, secret_hash = excluded.secret_hash, revoked_at = NULL",
+    )
+    .bind(&t.id)
+    .bind(&t.name)
+    .bind(t.role.as_str())
+    .bind(t.user_id.as_ref().map(UserId::as_str))
+    .bind(&t.secret_hash[..])
+    .bind(t.created_at.to_rfc3339())
+    .execute(&mut *conn)
+    .await?;
+    bump_version(conn).await?;
+    Ok(TokenRecord {
+        id: t.id.clone(),
+        name: t.name.clone(),
+        role: t.role,
+        user_id: t.user_id.clone(),
+        secret_hash: t.secret_hash.to_vec(),
+        created_at: t.created_at,
+        revoked_at: None,
+    })
+}
+
+/// Revokes a token; `false` when no active token has this id.
+pub async fn revoke(
+    conn: &mut SqliteConnection,
+    id: &str,
+    now: &Timestamp,
+) -> Result<bool, StoreError> {
+    let n = sqlx::query("UPDATE api_tokens SET revoked_at = ? WHERE id = ? AND revoked_at IS NULL")
+        .bind(now.to_rfc3339())
+        .bind(id)
+        .execute(&mut *conn)
+        .await?
+        .rows_affected();
+    if n > 0 {
+        bump_version(conn).await?;
+    }
+    Ok(n > 0)
+}
+
+/// Revokes every `hmi` token bound to `user` (on erasure).
+pub async fn revoke_for_user(
+    conn: &mut SqliteConnection,
+    user: &UserId,
+    now: &Timestamp,
+) -> Result<(), StoreError> {
+    let n = sqlx::query(
+        "UPDATE api_tokens SET revoked_at = ? WHERE user_id = ? AND revoked_at IS NULL",
+    )
+    .bind(now.to_rfc3339())
+    .bind(user.as_str())
+    .execute(&mut *conn)
+    .await?
+    .rows_affected();
+    if n > 0 {
+        bump_version(conn).await?;
+    }
+    Ok(())
+}
+
+/// Every token, oldest first.
+pub async fn list(conn: &mut SqliteConnection) -> Result<Vec<TokenRecord>, StoreError> {
+    let rows = sqlx::query(
+        "SELECT id, name, role, user_id, secret_hash, created_at, revoked_at FROM api_tokens
+         ORDER BY created_at, id",
+    )
+    .fetch_all(&mut *conn)
+    .await?;
+    rows.iter().map(record).collect()
+}
+
+/// The token version counter.
+pub async fn version(conn: &mut SqliteConnection) -> Result<i64, StoreError> {
+    let row = sqlx::query("SELECT value FROM meta WHERE key = 'tokens_version'")
+        .fetch_optional(&mut *conn)
+        .await?;
+    Ok(match row {
+        Some(r) => r.try_get(0)?,
+        None => 0,
+    })
+}
