@@ -7,13 +7,18 @@
 )]
 
 mod auth;
+mod backup;
 mod bad_input;
 mod concurrency;
+mod crash;
 mod decisions;
 mod docs;
 mod erasure;
+mod faults;
 mod feedback;
+mod fuzz_parsers;
 mod helpers;
 mod learning_loop;
 mod openapi;
 mod persistence;
+mod process;

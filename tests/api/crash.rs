@@ -1,0 +1,107 @@
+//! Crash safety: concurrent clients post feedback while the real binary is killed with
+//! SIGKILL at random moments. Every event that got a 201 (or a 200 duplicate) is stored
+//! exactly once, the file passes `PRAGMA integrity_check`, and retrains pending at a kill
+//! complete after the restart.
+//!
+//! `TACTICIAN_CRASH_CYCLES` sets the number of kill/restart cycles (20 by default; CI runs the
+//! default, a longer run is e.g. 200).
+
+use std::collections::HashSet;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use reqwest::StatusCode;
+use serde_json::json;
+
+use crate::helpers::{ctx, eventually};
+use crate::process::{ServerProcess, inspect};
+
+const CLIENTS: usize = 4;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acknowledged_events_survive_sigkill_exactly_once() {
+    let cycles: u64 = std::env::var("TACTICIAN_CRASH_CYCLES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20);
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("crash.db");
+    let acknowledged: Arc<Mutex<HashSet<(String, String)>>> = Arc::default();
+    let client = reqwest::Client::builder()
+        .timeout(Duration::from_secs(5))
+        .build()
+        .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(2026);
+
+    for cycle in 0..cycles {
+        let server = ServerProcess::start(&db, &[]);
+        let base = server.url("");
+        let mut tasks = Vec::new();
+        for k in 0..CLIENTS {
+            let (client, base, acked) = (client.clone(), base.clone(), Arc::clone(&acknowledged));
+            tasks.push(tokio::spawn(async move {
+                let user = format!("crash-{k}");
+                for i in 0.. {
+                    let event = format!("c{cycle}-k{k}-{i}");
+                    let body = json!({"event_id": event, "reward": if i % 3 == 0 { -1 } else { 1 },
+                                      "context": ctx(40.0 + f64::from(i % 5) * 10.0, 30.0, 90.0), "action": "lane_keep"});
+                    match client.post(format!("{base}/v1/users/{user}/feedback")).json(&body).send().await {
+                        Ok(r) if r.status() == StatusCode::CREATED || r.status() == StatusCode::OK => {
+                            acked.lock().unwrap().insert((user.clone(), event));
+                        }
+                        Ok(r) => assert!(r.status() == StatusCode::SERVICE_UNAVAILABLE, "unexpected {}", r.status()),
+                        Err(_) => return, // the server is gone
+                    }
+                }
+            }));
+        }
+        tokio::time::sleep(Duration::from_millis(rng.random_range(30..300))).await;
+        server.kill();
+        for t in tasks {
+            t.await.unwrap();
+        }
+    }
+
+    let server = ServerProcess::start(&db, &[]);
+    let (integrity, stored) = inspect(&db).await;
+    assert_eq!(integrity, "ok");
+    assert!(
+        stored.iter().all(|(_, _, n)| *n == 1),
+        "an event is stored twice"
+    );
+    let stored: HashSet<(String, String)> = stored.into_iter().map(|(u, e, _)| (u, e)).collect();
+    let acked = acknowledged.lock().unwrap().clone();
+    let lost: Vec<_> = acked.difference(&stored).collect();
+    assert!(
+        lost.is_empty(),
+        "{} acknowledged events lost, e.g. {:?}",
+        lost.len(),
+        lost.first()
+    );
+    assert!(
+        acked.len() > cycles as usize,
+        "too few events were acknowledged to test anything"
+    );
+    eprintln!(
+        "crash test: {cycles} cycles, {} acknowledged events all stored once",
+        acked.len()
+    );
+
+    // Retrains that were pending at the last kill complete.
+    for k in 0..CLIENTS {
+        let url = server.url(&format!("/v1/users/crash-{k}/model"));
+        eventually(
+            Duration::from_secs(60),
+            "pending retrains after the restart",
+            || async {
+                let model: serde_json::Value =
+                    client.get(&url).send().await.ok()?.json().await.ok()?;
+                (model["pending_retrain"] == false && !model["gate"]["verdict"].is_null())
+                    .then_some(())
+            },
+        )
+        .await;
+    }
+}
