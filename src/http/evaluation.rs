@@ -73,7 +73,8 @@ fn parse_users(text: &str) -> Result<Vec<UserId>, ApiError> {
     get,
     path = "/v1/evaluation",
     tag = "models",
-    params(("users" = Option<String>, Query, description = "Comma-separated user ids, at most 200; by default the first 200 users with demonstrations")),
+    params(("users" = Option<String>, Query, description = "Comma-separated user ids, at most 200; by default the first 200 users with demonstrations",
+        pattern = "^[A-Za-z0-9._:-]{1,128}(,[A-Za-z0-9._:-]{1,128}){0,199}$")),
     responses(
         (status = 200, description = "The matrix and means", body = Evaluation),
         (status = 422, description = "Bad users list", body = Problem, content_type = "application/problem+json"),

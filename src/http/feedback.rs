@@ -22,24 +22,52 @@ use crate::store::types::{
     Appended, NewDemonstration, NewFeedback, StoredDemonstration, StoredFeedback,
 };
 
-/// Body of a feedback post: `decision_id`, or `context` and `action`.
+/// Body of a feedback post: a `decision_id`, or a `context` and an `action`.
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[serde(untagged)]
+#[expect(
+    dead_code,
+    reason = "documents the request schema; bodies are parsed by `parse`"
+)]
+pub enum FeedbackRequest {
+    /// Redeems a decision issued to this user; it carries the context, action and propensity.
+    ByDecision(FeedbackByDecision),
+    /// Gives the context and the action directly.
+    ByContext(FeedbackByContext),
+}
+
+/// Feedback on a decision issued by this service.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 #[expect(
     dead_code,
     reason = "documents the request schema; bodies are parsed by `parse`"
 )]
-pub struct FeedbackRequest {
+pub struct FeedbackByDecision {
     reward: Reward,
-    /// Unique per user; generated when absent (the decision id, when one is given).
+    /// A decision issued to this user, unexpired.
+    decision_id: String,
+    /// Unique per user; the decision id when absent.
     #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9._:-]{1,128}$")]
     event_id: Option<String>,
-    /// A decision issued to this user; carries the context, action and propensity.
-    decision_id: Option<String>,
-    /// The context, when no decision_id is given.
-    context: Option<Context>,
-    /// The action, when no decision_id is given.
-    action: Option<Action>,
+    /// When the user answered; defaults to the receipt time.
+    occurred_at: Option<Timestamp>,
+}
+
+/// Feedback on an action the car took in a context.
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+#[expect(
+    dead_code,
+    reason = "documents the request schema; bodies are parsed by `parse`"
+)]
+pub struct FeedbackByContext {
+    reward: Reward,
+    context: Context,
+    action: Action,
+    /// Unique per user; generated when absent.
+    #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9._:-]{1,128}$")]
+    event_id: Option<String>,
     /// When the user answered; defaults to the receipt time.
     occurred_at: Option<Timestamp>,
 }

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Fuzzes the running server from its committed OpenAPI document with a pinned schemathesis.
+# Token and erasure operations are left out (tested on their own); rate limits are off and the
+# concurrency limit is raised for the run. Usage: .ci/schemathesis.sh [MAX_EXAMPLES]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+examples=${1:-100}
+venv="$root/target/schemathesis-venv"
+if [ ! -x "$venv/bin/schemathesis" ]; then
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install --quiet --disable-pip-version-check schemathesis==4.32.5
+fi
+
+work=$(mktemp -d)
+token="st-admin-$(head -c 16 /dev/urandom | od -An -tx1 | tr -d ' \n')"
+TACTICIAN_ADMIN_TOKEN="$token" "$root/target/release/tactician" serve \
+    --listen 127.0.0.1:0 --database-url "sqlite://$work/st.db" --log-format json \
+    --max-concurrent-requests 4096 --rate-limit-per-second 0 2> "$work/server.log" &
+server=$!
+trap 'kill $server 2>/dev/null; wait $server 2>/dev/null; rm -rf "$work"' EXIT
+for _ in $(seq 100); do
+    address=$(grep -o '"address":"[^"]*"' "$work/server.log" | head -n 1 | cut -d'"' -f4 || true)
+    [ -n "$address" ] && break
+    sleep 0.1
+done
+[ -n "$address" ] || { cat "$work/server.log"; echo "server did not start" >&2; exit 1; }
+
+"$venv/bin/schemathesis" run "$root/openapi/openapi.json" \
+    --url "http://$address" \
+    --header "Authorization: Bearer $token" \
+    --checks not_a_server_error,status_code_conformance,content_type_conformance,response_headers_conformance,response_schema_conformance,negative_data_rejection \
+    --exclude-path-regex '^/v1/tokens' \
+    --exclude-method DELETE \
+    --max-examples "$examples" \
+    --seed 20261213 \
+    --workers 1 \
+    --no-color \
+    --report junit --report-junit-path "$root/target/schemathesis-junit.xml"
