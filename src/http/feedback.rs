@@ -25,10 +25,6 @@ use crate::store::types::{
 /// Body of a feedback post: a `decision_id`, or a `context` and an `action`.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(untagged)]
-#[expect(
-    dead_code,
-    reason = "documents the request schema; bodies are parsed by `parse`"
-)]
 pub enum FeedbackRequest {
     /// Redeems a decision issued to this user; it carries the context, action and propensity.
     ByDecision(FeedbackByDecision),
