@@ -1,4 +1,5 @@
-//! Prometheus metrics: requests and latencies by route, decisions by policy source, retrains
+//! Prometheus metrics: requests and latencies by route and status (requests shed at the
+//! concurrency limit are answered before routing and are not counted here), decisions by policy source, retrains
 //! by verdict, trainings running, write batch sizes, and the retrain queue (read at scrape).
 
 use prometheus_client::encoding::EncodeLabelSet;
@@ -21,6 +22,7 @@ struct RequestLabels {
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct RouteLabels {
     route: String,
+    status: u16,
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -33,8 +35,9 @@ struct OutcomeLabels {
     outcome: String,
 }
 
+/// 50 µs to about 2 s in steps of 25 %, fine enough to read a p99 from.
 fn latency_histogram() -> Histogram {
-    Histogram::new(exponential_buckets(0.000_05, 2.0, 18))
+    Histogram::new(exponential_buckets(0.000_05, 1.25, 48))
 }
 
 /// Every metric the service exports.
@@ -116,6 +119,7 @@ impl Metrics {
         self.latency
             .get_or_create(&RouteLabels {
                 route: route.to_string(),
+                status,
             })
             .observe(seconds);
     }

@@ -203,7 +203,9 @@ pub fn router(state: AppState, edge: &EdgeSettings) -> Router {
                     edge.max_concurrent_requests.max(1),
                 )),
         )
-        .layer(TraceLayer::new_for_http());
+        // Server errors are logged once where they are handled (ApiError); a shed request is
+        // not an error worth a log line, so the trace layer reports no failures itself.
+        .layer(TraceLayer::new_for_http().on_failure(()));
     if let Some(cors) = cors(&edge.cors_allowed_origins) {
         app = app.layer(cors);
     }

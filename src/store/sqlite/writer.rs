@@ -96,6 +96,10 @@ impl WriterHandle {
 
 /// Starts the writer on `conn`; it runs until every [`WriterHandle`] is dropped, committing
 /// what is queued before it stops.
+///
+/// The writer runs on a runtime of its own thread: a batch awaits the database many times,
+/// and on the shared runtime each of those wake-ups would queue behind every connection's
+/// task, so under load the commit rate would fall with the number of clients.
 pub fn spawn(
     conn: SqliteConnection,
     sink: Arc<dyn ChangeSink>,
@@ -103,7 +107,15 @@ pub fn spawn(
     on_batch: Arc<dyn Fn(usize) + Send + Sync>,
 ) -> (WriterHandle, tokio::task::JoinHandle<()>) {
     let (tx, rx) = mpsc::channel(max_batch * 4);
-    let task = tokio::spawn(run(conn, rx, sink, max_batch, on_batch));
+    let task = tokio::task::spawn_blocking(move || {
+        match tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+        {
+            Ok(runtime) => runtime.block_on(run(conn, rx, sink, max_batch, on_batch)),
+            Err(e) => tracing::error!(error = %e, "cannot start the writer's runtime"),
+        }
+    });
     (WriterHandle { tx }, task)
 }
 

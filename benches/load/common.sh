@@ -1,0 +1,48 @@
+# Shared helpers of the load scripts: build, install wrk, start a server, read its metrics.
+# Sourced, not run. Every server listens on 127.0.0.1 only and is stopped on exit.
+
+load_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
+bin="$load_root/target/release/tactician"
+work=$(mktemp -d)
+pids=()
+cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null; wait "$p" 2>/dev/null; done; rm -rf "$work"; }
+trap cleanup EXIT
+
+build_release() {
+    (cd "$load_root" && cargo build --release --locked --quiet)
+}
+
+ensure_wrk() {
+    if ! command -v wrk > /dev/null; then
+        apt-get update -qq && apt-get install -y -qq wrk > /dev/null
+    fi
+}
+
+# start_server NAME ARGS… — starts `tactician serve` on port 0; sets $address and $server_pid.
+start_server() {
+    local name=$1; shift
+    "$bin" serve --listen 127.0.0.1:0 --log-format json --database-url "sqlite://$work/$name.db" "$@" \
+        2> "$work/$name.log" &
+    server_pid=$!
+    pids+=("$server_pid")
+    address=""
+    for _ in $(seq 200); do
+        address=$(grep -o '"address":"[^"]*"' "$work/$name.log" | head -n 1 | cut -d'"' -f4 || true)
+        [ -n "$address" ] && break
+        sleep 0.05
+    done
+    [ -n "$address" ] || { cat "$work/$name.log" >&2; echo "server $name did not start" >&2; exit 1; }
+}
+
+rss_kib() { awk '/^VmRSS/ {print $2}' "/proc/$1/status"; }
+hwm_kib() { awk '/^VmHWM/ {print $2}' "/proc/$1/status"; }
+
+# p99_ms ROUTE STATUS — the 99th percentile, in ms, of the server's own latency histogram for
+# ROUTE answered with STATUS (bucket upper bound).
+p99_ms() {
+    local route=$1 status=$2
+    curl -s -H "Authorization: Bearer $TOKEN" "http://$address/metrics" | awk -v r="route=\"$route\"" -v s="status=\"$status\"" '
+        index($0, "tactician_http_request_duration_seconds_bucket{") == 1 && index($0, r) && index($0, s) {
+            match($0, /le="[^"]*"/); le = substr($0, RSTART + 4, RLENGTH - 5); n[++k] = $NF; b[k] = le }
+        END { total = n[k]; for (i = 1; i <= k; i++) if (n[i] >= 0.99 * total) { printf "%.2f", b[i] * 1000; exit } }'
+}
