@@ -4,6 +4,8 @@
 local token = os.getenv("TOKEN") or ""
 local users = tonumber(os.getenv("USERS") or "100000")
 local mode = os.getenv("MODE") or "decisions"
+-- DELAY_MS: pause between a connection's requests, to hold a fixed rate (rate = connections × 1000 / DELAY_MS).
+local delay_ms = tonumber(os.getenv("DELAY_MS") or "0")
 local threads = {}
 
 ok, shed, other = 0, 0, 0
@@ -30,6 +32,10 @@ function request()
   end
   return wrk.format("POST", "/v1/users/user-" .. math.random(users) .. "/" .. mode,
     { ["Content-Type"] = "application/json", ["Authorization"] = "Bearer " .. token }, body)
+end
+
+function delay()
+  return delay_ms
 end
 
 function response(status, headers, body)

@@ -12,6 +12,7 @@ use async_trait::async_trait;
 
 use crate::domain::ids::UserId;
 use crate::learn::{Demonstration, Feedback};
+use types::UserImport;
 use types::{
     Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken,
     PopulationInput, PopulationRecord, PopulationRow, Readiness, RetrainJob, RetrainTiming,
@@ -105,6 +106,10 @@ pub trait Store: Send + Sync {
     async fn list_tokens(&self) -> Result<Vec<TokenRecord>, StoreError>;
     /// Changes with every token change, whichever process made it.
     async fn tokens_version(&self) -> Result<i64, StoreError>;
+
+    /// Writes a user's events and published model directly, without retrain marks; for
+    /// benchmark fixtures and bulk imports. Existing event ids are left as they are.
+    async fn import_user(&self, import: UserImport) -> Result<(), StoreError>;
 
     /// Users waiting for a retrain.
     async fn pending_retrains(&self) -> Result<i64, StoreError>;

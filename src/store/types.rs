@@ -398,3 +398,16 @@ pub struct NewToken {
     /// When.
     pub created_at: Timestamp,
 }
+
+/// One user's events and published model, written at once (benchmark fixtures, imports).
+#[derive(Debug, Clone, PartialEq)]
+pub struct UserImport {
+    /// The user.
+    pub user_id: UserId,
+    /// Feedback events: event id and trial, in order.
+    pub feedback: Vec<(EventId, crate::learn::Feedback)>,
+    /// The model to publish as version 1, with its report.
+    pub model: Option<(Policy, TrainingReport)>,
+    /// When.
+    pub at: Timestamp,
+}

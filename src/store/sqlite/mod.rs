@@ -20,6 +20,7 @@ use sqlx::sqlite::{
 };
 use sqlx::{ConnectOptions, Row};
 
+use super::types::UserImport;
 use super::types::{
     Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken,
     PopulationInput, PopulationRecord, PopulationRow, PopulationVersion, Readiness, RetrainJob,
@@ -292,6 +293,13 @@ impl Store for SqliteStore {
     async fn tokens_version(&self) -> Result<i64, StoreError> {
         let mut conn = self.pool.acquire().await?;
         tokens::version(&mut conn).await
+    }
+
+    async fn import_user(&self, import: UserImport) -> Result<(), StoreError> {
+        match self.write(Op::Import(Box::new(import))).await? {
+            Done::Unit => Ok(()),
+            _ => Err(unexpected()),
+        }
     }
 
     async fn pending_retrains(&self) -> Result<i64, StoreError> {

@@ -11,6 +11,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::{tokens, writes};
 use crate::domain::ids::UserId;
+use crate::store::types::UserImport;
 use crate::store::types::{
     Appended, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken, PopulationRecord,
     StoredDemonstration, StoredFeedback, TokenRecord,
@@ -46,6 +47,8 @@ pub enum Op {
     CreateToken(Box<NewToken>),
     /// Revoke an API token.
     RevokeToken(String),
+    /// Import a user's events and model.
+    Import(Box<UserImport>),
 }
 
 /// A write's result.
@@ -202,6 +205,7 @@ async fn apply(conn: &mut SqliteConnection, op: &Op) -> Result<Applied, StoreErr
             Vec::new(),
         ),
         Op::CreateToken(t) => (Done::Token(tokens::create(conn, t).await?), Vec::new()),
+        Op::Import(u) => (Done::Unit, writes::import_user(conn, u).await?),
         Op::RevokeToken(id) => {
             let now = crate::domain::timestamp::Timestamp::now();
             (

@@ -436,3 +436,73 @@ pub async fn decision_secret(conn: &mut SqliteConnection, fresh: &[u8]) -> Write
         .await?;
     Ok(row.try_get(0)?)
 }
+
+pub async fn import_user(
+    conn: &mut SqliteConnection,
+    u: &crate::store::types::UserImport,
+) -> WriteResult<Vec<Change>> {
+    ensure_user(conn, &u.user_id, &u.at).await?;
+    let at = u.at.to_rfc3339();
+    let mut last_seq = 0i64;
+    // One multi-row INSERT per chunk (each row binds 11 values; SQLite allows 32 766).
+    for chunk in u.feedback.chunks(500) {
+        let mut sql = String::from(
+            "INSERT OR IGNORE INTO feedback (event_id, user_id, front_gap_m, rear_gap_m, rear_speed_kph,
+                 action, reward, propensity, occurred_at, received_at, fingerprint) VALUES ",
+        );
+        sql.push_str(&vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "));
+        sql.push_str(" RETURNING seq");
+        let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+        for (id, f) in chunk {
+            let [front, rear, speed] = f.context.values();
+            q = q
+                .bind(id.as_str())
+                .bind(u.user_id.as_str())
+                .bind(front)
+                .bind(rear)
+                .bind(speed)
+                .bind(f.action.as_str())
+                .bind(f.reward.as_i64())
+                .bind(1.0)
+                .bind(at.clone())
+                .bind(at.clone())
+                .bind(&[0u8; 32][..]);
+        }
+        for row in q.fetch_all(&mut *conn).await? {
+            last_seq = last_seq.max(row.try_get(0)?);
+        }
+    }
+    let mut changes = Vec::new();
+    if let Some((policy, report)) = &u.model {
+        sqlx::query(
+            "INSERT OR REPLACE INTO model_versions (user_id, version, trained_at, published, verdict,
+                 reasons, feedback_events, consistency_ratio, policy, report)
+             VALUES (?, 1, ?, 1, 'passed', '[\"imported\"]', ?, NULL, ?, ?)",
+        )
+        .bind(u.user_id.as_str())
+        .bind(&at)
+        .bind(u.feedback.len() as i64)
+        .bind(rows::to_json(policy))
+        .bind(rows::to_json(report))
+        .execute(&mut *conn)
+        .await?;
+        sqlx::query(
+            "UPDATE user_state SET active_version = 1, latest_version = MAX(latest_version, 1),
+                 verdict = 'passed', reasons = '[\"imported\"]', gate_passed = 1,
+                 trained_through = ?, evaluated_at = ? WHERE user_id = ?",
+        )
+        .bind(last_seq)
+        .bind(&at)
+        .bind(u.user_id.as_str())
+        .execute(&mut *conn)
+        .await?;
+        changes.push(Change::Published {
+            user_id: u.user_id.clone(),
+            policy: ServedPolicy {
+                version: 1,
+                policy: *policy,
+            },
+        });
+    }
+    Ok(changes)
+}

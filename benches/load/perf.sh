@@ -1,0 +1,186 @@
+#!/usr/bin/env bash
+# Performance figures, each against a baseline measured in the same run, alternating baseline
+# and subject ROUNDS times (default 3) and printing medians and ratios. Authentication, limits
+# and load shedding are on, as users run the service. Everything listens on 127.0.0.1.
+#
+#   benches/load/perf.sh decisions   # vs the bare-axum ceiling (examples/ceiling.rs), 100 000 users
+#   benches/load/perf.sh batch       # 100-query batches vs single decisions
+#   benches/load/perf.sh feedback    # durable feedback vs a plain sqlx loop (examples/durable_baseline.rs)
+#   benches/load/perf.sh mixed       # decisions while 2 000 feedback events/s retrain 200 users
+#   benches/load/perf.sh retrain     # worker throughput: 1 000 users × 180 events to published models
+#   benches/load/perf.sh startup     # ready time and memory on 100 000 users vs an empty database
+#   benches/load/perf.sh all
+#
+# Settings: ROUNDS (3), DURATION seconds per run (10), CONNECTIONS (64), USERS (100000).
+set -euo pipefail
+source "$(dirname "$0")/common.sh"
+ROUNDS=${ROUNDS:-3}
+DURATION=${DURATION:-10}
+CONNECTIONS=${CONNECTIONS:-64}
+export USERS=${USERS:-100000}
+export TOKEN="perf-admin-$(head -c 12 /dev/urandom | od -An -tx1 | tr -d ' \n')"
+lua="$load_root/benches/load"
+fixture="$load_root/target/bench/users-$USERS.db"
+
+median() { sort -g | awk '{a[NR] = $1} END {print (NR % 2) ? a[(NR + 1) / 2] : (a[NR / 2] + a[NR / 2 + 1]) / 2}'; }
+
+# wrk_run URL SCRIPT [wrk args…] — prints "<requests/s> <p99 ms>"
+wrk_run() {
+    local url=$1 script=$2; shift 2
+    wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency -s "$script" "$@" "$url" | awk '
+        /^Requests\/sec:/ { rps = $2 }
+        /^ +99%/ { v = $2; if (v ~ /us$/) { sub(/us/, "", v); v /= 1000 } else if (v ~ /ms$/) { sub(/ms/, "", v) } else if (v ~ /s$/) { sub(/s/, "", v); v *= 1000 }; p99 = v }
+        END { printf "%s %s\n", rps, p99 }'
+}
+
+ensure_fixture() {
+    if [ ! -f "$fixture" ]; then
+        mkdir -p "$(dirname "$fixture")"
+        (cd "$load_root" && cargo build --release --locked --quiet --example fixture)
+        "$load_root/target/release/examples/fixture" "$fixture" "$USERS" 36
+    fi
+    cp "$fixture" "$work/subject.db"
+}
+
+start_ceiling() {
+    "$load_root/target/release/examples/ceiling" 127.0.0.1:0 > "$work/ceiling.out" &
+    pids+=("$!"); ceiling_pid=$!
+    for _ in $(seq 100); do grep -q listening "$work/ceiling.out" && break; sleep 0.05; done
+    ceiling=$(awk '/listening/ {print $2}' "$work/ceiling.out")
+}
+
+start_subject() {
+    ensure_fixture
+    TACTICIAN_ADMIN_TOKEN=$TOKEN "$bin" serve --listen 127.0.0.1:0 --log-format json \
+        --database-url "sqlite://$work/subject.db" "$@" 2> "$work/subject.log" &
+    pids+=("$!"); server_pid=$!
+    address=""
+    for _ in $(seq 400); do
+        address=$(grep -o '"address":"[^"]*"' "$work/subject.log" | head -n 1 | cut -d'"' -f4 || true)
+        [ -n "$address" ] && break; sleep 0.05
+    done
+    until curl -sf "http://$address/readyz" | grep -q '"models_loaded":true'; do sleep 0.1; done
+}
+
+report() { # NAME BASE_RPS_LIST SUBJECT_RPS_LIST BASE_P99_LIST SUBJECT_P99_LIST
+    local b s bp sp
+    b=$(tr ' ' '\n' <<< "$2" | median); s=$(tr ' ' '\n' <<< "$3" | median)
+    bp=$(tr ' ' '\n' <<< "$4" | median); sp=$(tr ' ' '\n' <<< "$5" | median)
+    awk -v n="$1" -v b="$b" -v s="$s" -v bp="$bp" -v sp="$sp" 'BEGIN {
+        printf "%-10s baseline %9.0f req/s p99 %7.2f ms | subject %9.0f req/s p99 %7.2f ms | throughput %.2fx, p99 %.2fx\n", n, b, bp, s, sp, s / b, sp / bp }'
+}
+
+bench_decisions() {
+    start_ceiling; start_subject
+    local brps="" srps="" bp99="" sp99=""
+    wrk_run "http://$ceiling" "$lua/requests.lua" > /dev/null; wrk_run "http://$address" "$lua/requests.lua" > /dev/null
+    for _ in $(seq "$ROUNDS"); do
+        read -r r p < <(MODE=decisions wrk_run "http://$ceiling" "$lua/requests.lua"); brps+=" $r"; bp99+=" $p"
+        read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); srps+=" $r"; sp99+=" $p"
+    done
+    report decisions "$brps" "$srps" "$bp99" "$sp99"
+    echo "decisions  RSS with $USERS models loaded: $(awk '{printf "%.1f MiB", $1 / 1024}' <<< "$(rss_kib "$server_pid")")"
+    kill "$ceiling_pid" "$server_pid"; wait "$ceiling_pid" "$server_pid" 2>/dev/null || true
+}
+
+bench_batch() {
+    start_subject
+    local single="" batched="" sp="" bp=""
+    for _ in $(seq "$ROUNDS"); do
+        read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); single+=" $r"; sp+=" $p"
+        read -r r p < <(QUERIES=100 wrk_run "http://$address" "$lua/batch.lua"); batched+=" $(awk -v r="$r" 'BEGIN {print r * 100}')"; bp+=" $p"
+    done
+    report batch "$single" "$batched" "$sp" "$bp"
+    echo "batch      (subject figures are decisions/s: 100 per request)"
+    kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
+}
+
+bench_feedback() {
+    start_ceiling
+    TACTICIAN_ADMIN_TOKEN=$TOKEN start_server feedback
+    local base="" fb="" fp="" cl=""
+    for round in $(seq "$ROUNDS"); do
+        base+=" $("$load_root/target/release/examples/durable_baseline" "$work/baseline-$round.db" "$DURATION" | awk '{print $2}')"
+        read -r r p < <(MODE=feedback wrk_run "http://$address" "$lua/requests.lua"); fb+=" $r"; fp+=" $p"
+        read -r r p < <(MODE=decisions wrk_run "http://$ceiling" "$lua/requests.lua"); cl+=" $r"
+    done
+    local b f c
+    b=$(tr ' ' '\n' <<< "$base" | median); f=$(tr ' ' '\n' <<< "$fb" | median); c=$(tr ' ' '\n' <<< "$cl" | median)
+    awk -v b="$b" -v f="$f" -v c="$c" -v p="$(tr ' ' '\n' <<< "$fp" | median)" 'BEGIN {
+        printf "feedback   durable baseline %6.0f rows/s | feedback %6.0f req/s p99 %.2f ms | %.2fx the baseline, %.2fx the ceiling (%.0f req/s)\n", b, f, p, f / b, f / c, c }'
+    kill "$ceiling_pid" "$server_pid"; wait "$ceiling_pid" "$server_pid" 2>/dev/null || true
+}
+
+bench_mixed() {
+    start_subject
+    local alone="" mixed="" ap="" mp=""
+    for _ in $(seq "$ROUNDS"); do
+        read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); alone+=" $r"; ap+=" $p"
+        # 20 connections × one request per 10 ms = 2 000 feedback events/s over 200 users.
+        MODE=feedback USERS=200 DELAY_MS=10 wrk -t1 -c20 -d"$((DURATION + 2))s" -s "$lua/requests.lua" "http://$address" > "$work/writer.out" &
+        local writer=$!
+        sleep 1
+        read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); mixed+=" $r"; mp+=" $p"
+        wait "$writer"
+    done
+    report mixed "$alone" "$mixed" "$ap" "$mp"
+    echo "mixed      feedback side: $(grep '^RESULT' "$work/writer.out")"
+    kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
+}
+
+bench_retrain() {
+    # Post 1 000 users × 180 protocol trials with the worker off, then time a worker-only
+    # process until every user's gate has run.
+    local users=1000
+    (cd "$load_root" && cargo build --release --locked --quiet --example post_sessions)
+    TACTICIAN_ADMIN_TOKEN=$TOKEN start_server retrain --role api
+    "$load_root/target/release/examples/post_sessions" "http://$address" "$TOKEN" "$users"
+    kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
+    local started; started=$(date +%s.%N)
+    "$bin" serve --role worker --log-format json --database-url "sqlite://$work/retrain.db" 2> "$work/worker.log" &
+    local worker=$!; pids+=("$worker")
+    until [ "$(grep -c '"message":"retrained"' "$work/worker.log" || true)" -ge "$users" ]; do sleep 0.2; done
+    local ended; ended=$(date +%s.%N)
+    kill "$worker"; wait "$worker" 2>/dev/null || true
+    awk -v s="$started" -v e="$ended" -v n="$users" 'BEGIN { printf "retrain    %d users × 180 events published in %.1f s: %.1f users/s on one training thread\n", n, e - s, n / (e - s) }'
+}
+
+bench_startup() {
+    local empty_ms full_ms
+    local t0; t0=$(date +%s%N)
+    TACTICIAN_ADMIN_TOKEN=$TOKEN start_server empty
+    until curl -sf "http://$address/readyz" > /dev/null; do sleep 0.01; done
+    empty_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
+    local empty_rss; empty_rss=$(rss_kib "$server_pid")
+    kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
+    ensure_fixture
+    t0=$(date +%s%N)
+    TACTICIAN_ADMIN_TOKEN=$TOKEN "$bin" serve --listen 127.0.0.1:0 --log-format json --database-url "sqlite://$work/subject.db" 2> "$work/startup.log" &
+    pids+=("$!"); server_pid=$!
+    address=""
+    until [ -n "$address" ]; do address=$(grep -o '"address":"[^"]*"' "$work/startup.log" | head -n 1 | cut -d'"' -f4 || true); sleep 0.01; done
+    until curl -sf "http://$address/readyz" > /dev/null; do sleep 0.01; done
+    full_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
+    until curl -sf "http://$address/readyz" | grep -q '"models_loaded":true'; do sleep 0.05; done
+    local loaded_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
+    local full_rss; full_rss=$(rss_kib "$server_pid")
+    awk -v e="$empty_ms" -v f="$full_ms" -v l="$loaded_ms" -v er="$empty_rss" -v fr="$full_rss" -v n="$USERS" 'BEGIN {
+        printf "startup    ready in %d ms on an empty database, %d ms on %d users (all models loaded after %d ms)\n", e, f, n, l
+        printf "memory     RSS %.1f MiB empty, %.1f MiB with %d models loaded: %.0f bytes per user\n", er / 1024, fr / 1024, n, (fr - er) * 1024 / n }'
+    kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
+}
+
+build_release
+(cd "$load_root" && cargo build --release --locked --quiet --examples)
+ensure_wrk
+ulimit -n 65536 2>/dev/null || true
+case "${1:-all}" in
+    decisions) bench_decisions ;;
+    batch) bench_batch ;;
+    feedback) bench_feedback ;;
+    mixed) bench_mixed ;;
+    retrain) bench_retrain ;;
+    startup) bench_startup ;;
+    all) bench_decisions; bench_batch; bench_feedback; bench_mixed; bench_retrain; bench_startup ;;
+    *) echo "unknown figure ${1}" >&2; exit 2 ;;
+esac
