@@ -26,9 +26,20 @@ use crate::store::types::NewToken;
 use crate::store::{ChangeSink, Store};
 use crate::worker::Worker;
 
-/// Everything a handler can reach, passed through axum's `State`.
+/// Everything a handler can reach, passed through axum's `State`. One `Arc`, so the clone
+/// every request and middleware makes is one atomic increment, not one per service.
 #[derive(Clone)]
-pub struct AppState {
+pub struct AppState(Arc<Services>);
+
+impl std::ops::Deref for AppState {
+    type Target = Services;
+    fn deref(&self) -> &Services {
+        &self.0
+    }
+}
+
+/// The services behind [`AppState`].
+pub struct Services {
     /// Durable storage.
     pub store: Arc<dyn Store>,
     /// The decision path.
@@ -172,7 +183,7 @@ pub async fn run(
     if args.role != crate::config::Role::Api {
         worker.spawn(&tracker, &shutdown);
     }
-    let state = AppState {
+    let state = AppState(Arc::new(Services {
         store: Arc::clone(&store),
         decider,
         cache,
@@ -184,7 +195,7 @@ pub async fn run(
         evaluation: Arc::new(EvaluationCache::default()),
         tokens,
         rate_limit: TokenRateLimit::new(args.rate_limit_per_second).map(Arc::new),
-    };
+    }));
     let address = listener.local_addr()?;
     let served = if args.role == crate::config::Role::Worker {
         tracing::info!("worker only: not serving HTTP");
@@ -232,22 +243,30 @@ async fn refresh_tokens(
     }
 }
 
-/// Loads every published model into memory, then marks the cache warm.
+/// Loads every published model into memory, a page at a time, then marks the cache warm.
 async fn warm(store: Arc<dyn Store>, cache: Arc<PolicyCache>) {
+    const PAGE: u32 = 2000;
     let started = std::time::Instant::now();
-    match store.active_policies().await {
-        Ok(all) => {
-            let n = all.len();
-            for (user, policy) in all {
-                cache.load(&user, policy);
+    let mut after = None;
+    let mut loaded = 0usize;
+    loop {
+        let page = match store.active_policies(after.as_ref(), PAGE).await {
+            Ok(page) => page,
+            Err(e) => {
+                tracing::warn!(error = %e, "could not load models; they load on first use");
+                return;
             }
-            cache.mark_warm();
-            tracing::info!(
-                models = n,
-                duration_ms = started.elapsed().as_millis() as u64,
-                "models loaded"
-            );
+        };
+        let full = page.len() == PAGE as usize;
+        loaded += page.len();
+        after = page.last().map(|(u, _)| u.clone());
+        for (user, policy) in page {
+            cache.load(&user, policy);
         }
-        Err(e) => tracing::warn!(error = %e, "could not load models; they load on first use"),
+        if !full {
+            break;
+        }
     }
+    cache.mark_warm();
+    tracing::info!(models = loaded, duration_ms = started.elapsed().as_millis() as u64, "models loaded");
 }

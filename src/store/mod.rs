@@ -146,8 +146,13 @@ pub trait Store: Send + Sync {
 
     /// The user's published model, if any.
     async fn active_policy(&self, user: &UserId) -> Result<Option<ServedPolicy>, StoreError>;
-    /// Every published personal model, for warming the serving cache.
-    async fn active_policies(&self) -> Result<Vec<(UserId, ServedPolicy)>, StoreError>;
+    /// Published personal models of users after `after`, by user id, at most `limit`: pages
+    /// for warming the serving cache without holding every row at once.
+    async fn active_policies(
+        &self,
+        after: Option<&UserId>,
+        limit: u32,
+    ) -> Result<Vec<(UserId, ServedPolicy)>, StoreError>;
 
     /// Users whose latest gate run passed steps 1–2, with the feedback seq it covered.
     async fn population_inputs(&self) -> Result<Vec<PopulationInput>, StoreError>;

@@ -517,11 +517,18 @@ impl Store for SqliteStore {
         .transpose()
     }
 
-    async fn active_policies(&self) -> Result<Vec<(UserId, ServedPolicy)>, StoreError> {
+    async fn active_policies(
+        &self,
+        after: Option<&UserId>,
+        limit: u32,
+    ) -> Result<Vec<(UserId, ServedPolicy)>, StoreError> {
         let rows = sqlx::query(
             "SELECT s.user_id, v.version, v.policy FROM user_state s
-             JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version",
+             JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
+             WHERE s.user_id > ? ORDER BY s.user_id LIMIT ?",
         )
+        .bind(after.map_or("", UserId::as_str))
+        .bind(i64::from(limit))
         .fetch_all(&self.pool)
         .await?;
         rows.iter()
