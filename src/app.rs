@@ -268,5 +268,9 @@ async fn warm(store: Arc<dyn Store>, cache: Arc<PolicyCache>) {
         }
     }
     cache.mark_warm();
-    tracing::info!(models = loaded, duration_ms = started.elapsed().as_millis() as u64, "models loaded");
+    tracing::info!(
+        models = loaded,
+        duration_ms = started.elapsed().as_millis() as u64,
+        "models loaded"
+    );
 }

@@ -12,22 +12,23 @@ use prometheus_client::registry::Registry;
 use crate::store::types::PolicySource;
 use crate::worker::Step;
 
+// Labels are `&'static str` so that counting a request allocates nothing.
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct RequestLabels {
-    method: String,
-    route: String,
+    method: &'static str,
+    route: &'static str,
     status: u16,
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct RouteLabels {
-    route: String,
+    route: &'static str,
     status: u16,
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct SourceLabels {
-    source: String,
+    source: &'static str,
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -108,19 +109,22 @@ impl Default for Metrics {
 
 impl Metrics {
     /// Counts one answered request.
-    pub fn record_request(&self, method: &str, route: &str, status: u16, seconds: f64) {
+    pub fn record_request(
+        &self,
+        method: &'static str,
+        route: &'static str,
+        status: u16,
+        seconds: f64,
+    ) {
         self.requests
             .get_or_create(&RequestLabels {
-                method: method.to_string(),
-                route: route.to_string(),
+                method,
+                route,
                 status,
             })
             .inc();
         self.latency
-            .get_or_create(&RouteLabels {
-                route: route.to_string(),
-                status,
-            })
+            .get_or_create(&RouteLabels { route, status })
             .observe(seconds);
     }
 
@@ -128,7 +132,7 @@ impl Metrics {
     pub fn record_decision(&self, source: PolicySource) {
         self.decisions
             .get_or_create(&SourceLabels {
-                source: source.as_str().to_string(),
+                source: source.as_str(),
             })
             .inc();
     }

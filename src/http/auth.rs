@@ -68,11 +68,22 @@ pub async fn authorize(State(state): State<AppState>, request: Request, next: Ne
         .get::<MatchedPath>()
         .map(|p| p.as_str().to_string())
         .unwrap_or_default();
-    let user = parts
-        .extract::<Path<HashMap<String, String>>>()
-        .await
-        .ok()
-        .and_then(|p| p.get("user_id").and_then(|u| UserId::parse(u).ok()));
+    // The user is the fourth path segment of every `{user_id}` route; ids need no
+    // percent-encoding, so only an encoded segment takes the (allocating) extractor.
+    let user = if route.contains("{user_id}") {
+        let raw = parts.uri.path().split('/').nth(3).unwrap_or("");
+        if raw.contains('%') {
+            parts
+                .extract::<Path<HashMap<String, String>>>()
+                .await
+                .ok()
+                .and_then(|p| p.get("user_id").and_then(|u| UserId::parse(u).ok()))
+        } else {
+            UserId::parse(raw).ok()
+        }
+    } else {
+        None
+    };
     let needed = permission(&parts.method, &route, user);
     if needed != Permission::Public {
         let header = parts

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::error::{ApiError, Problem};
-use super::extract::{JsonBody, UserPath};
+use super::extract::{JsonBody, RawJson, UserPath};
 use super::parse::{self, Errors, Object};
 use crate::app::AppState;
 use crate::domain::context::Context;
@@ -96,19 +96,49 @@ fn decision_fields(obj: &Object<'_>, errors: &mut Errors) -> (Option<Context>, b
 pub async fn decide(
     State(state): State<AppState>,
     UserPath(user): UserPath,
-    JsonBody(body): JsonBody,
+    body: RawJson,
 ) -> Result<Json<Decision>, ApiError> {
-    let mut errors = Errors::default();
-    let parsed = Object::new(&body, "", &["context", "explore"], &mut errors)
-        .map(|obj| decision_fields(&obj, &mut errors));
-    let (context, explore) = match parsed {
-        Some((Some(c), e)) => (Some(c), e),
-        _ => (None, false),
+    let (context, explore) = match fast_parse(&body.0) {
+        Some(valid) => valid,
+        None => parse_decision(&body.value()?)?,
     };
-    let context = errors.finish(context)?;
     let decision = state.decider.decide(&user, context, explore).await?;
     state.metrics.record_decision(decision.policy.source);
     Ok(Json(decision))
+}
+
+/// The common case, a valid body, parsed straight into its fields; `None` for anything else,
+/// which [`parse_decision`] then explains field by field.
+fn fast_parse(bytes: &[u8]) -> Option<(Context, bool)> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Fields {
+        front_gap_m: f64,
+        rear_gap_m: f64,
+        rear_speed_kph: f64,
+    }
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Body {
+        context: Fields,
+        explore: Option<bool>,
+    }
+    let body: Body = serde_json::from_slice(bytes).ok()?;
+    let c = body.context;
+    let context = Context::new([c.front_gap_m, c.rear_gap_m, c.rear_speed_kph]).ok()?;
+    Some((context, body.explore.unwrap_or(false)))
+}
+
+/// `{context, explore?}` with an error for every bad field.
+fn parse_decision(body: &Value) -> Result<(Context, bool), ApiError> {
+    let mut errors = Errors::default();
+    let parsed = Object::new(body, "", &["context", "explore"], &mut errors)
+        .map(|obj| decision_fields(&obj, &mut errors));
+    let parsed = match parsed {
+        Some((Some(c), e)) => Some((c, e)),
+        _ => None,
+    };
+    errors.finish(parsed)
 }
 
 /// Decides for many users at once.

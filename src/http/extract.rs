@@ -28,6 +28,29 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+        RawJson::from_request(req, state)
+            .await?
+            .value()
+            .map(JsonBody)
+    }
+}
+
+/// A JSON body's bytes, with the content type and size checked as for [`JsonBody`]; for
+/// handlers that first try a typed parse of the common, valid case.
+pub struct RawJson(pub Bytes);
+
+impl RawJson {
+    /// The body as a [`Value`]; `400` when it does not parse.
+    pub fn value(&self) -> Result<Value, ApiError> {
+        serde_json::from_slice(&self.0)
+            .map_err(|e| ApiError::Malformed(format!("the body is not valid JSON: {e}")))
+    }
+}
+
+impl<S: Send + Sync> FromRequest<S> for RawJson {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
         let content_type = req
             .headers()
             .get(header::CONTENT_TYPE)
@@ -35,23 +58,22 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
             .unwrap_or("");
         if !is_json(content_type) {
             return Err(ApiError::UnsupportedMediaType(format!(
-                "Content-Type must be application/json, got {:?}",
-                content_type
+                "Content-Type must be application/json, got {content_type:?}"
             )));
         }
-        let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
-            if rejection.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::TooLarge
-            } else {
-                ApiError::Malformed(format!(
-                    "the request body could not be read: {}",
-                    rejection.body_text()
-                ))
-            }
-        })?;
-        serde_json::from_slice(&bytes)
-            .map(JsonBody)
-            .map_err(|e| ApiError::Malformed(format!("the body is not valid JSON: {e}")))
+        Bytes::from_request(req, state)
+            .await
+            .map(RawJson)
+            .map_err(|rejection| {
+                if rejection.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+                    ApiError::TooLarge
+                } else {
+                    ApiError::Malformed(format!(
+                        "the request body could not be read: {}",
+                        rejection.body_text()
+                    ))
+                }
+            })
     }
 }
 

@@ -272,15 +272,56 @@ async fn track(State(state): State<AppState>, request: Request<Body>, next: Next
     let route = request
         .extensions()
         .get::<MatchedPath>()
-        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
-    let method = request.method().to_string();
+        .map_or("unmatched", |p| static_route(p.as_str()));
+    let method = static_method(request.method());
     let started = Instant::now();
     let response = next.run(request).await;
     state.metrics.record_request(
-        &method,
-        &route,
+        method,
+        route,
         response.status().as_u16(),
         started.elapsed().as_secs_f64(),
     );
     response
+}
+
+/// Every route template, as metrics label it.
+pub const ROUTES: [&str; 16] = [
+    "/v1/users/{user_id}/decisions",
+    "/v1/decisions/batch",
+    "/v1/users/{user_id}/feedback",
+    "/v1/users/{user_id}/demonstrations",
+    "/v1/users/{user_id}/model",
+    "/v1/users/{user_id}/model/versions",
+    "/v1/users/{user_id}",
+    "/v1/users",
+    "/v1/population/model",
+    "/v1/evaluation",
+    "/v1/tokens",
+    "/v1/tokens/{id}",
+    "/healthz",
+    "/readyz",
+    "/metrics",
+    "/openapi.json",
+];
+
+fn static_route(template: &str) -> &'static str {
+    ROUTES
+        .iter()
+        .find(|r| **r == template)
+        .copied()
+        .unwrap_or("other")
+}
+
+fn static_method(method: &Method) -> &'static str {
+    match *method {
+        Method::GET => "GET",
+        Method::POST => "POST",
+        Method::DELETE => "DELETE",
+        Method::HEAD => "HEAD",
+        Method::OPTIONS => "OPTIONS",
+        Method::PUT => "PUT",
+        Method::PATCH => "PATCH",
+        _ => "other",
+    }
 }

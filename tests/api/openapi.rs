@@ -35,6 +35,12 @@ async fn the_server_serves_the_committed_document_and_routes_every_operation() {
     let doc: Value = serde_json::from_str(&committed).unwrap();
     let paths = doc["paths"].as_object().unwrap();
     assert_eq!(paths.len(), 16, "{:?}", paths.keys().collect::<Vec<_>>());
+    for path in paths.keys() {
+        assert!(
+            tactician::http::ROUTES.contains(&path.as_str()),
+            "{path} has no metrics label"
+        );
+    }
     for (path, ops) in paths {
         let concrete = path
             .replace("{user_id}", "openapi-probe")
