@@ -130,11 +130,18 @@ impl Metrics {
 
     /// Counts one decision.
     pub fn record_decision(&self, source: PolicySource) {
-        self.decisions
-            .get_or_create(&SourceLabels {
-                source: source.as_str(),
-            })
-            .inc();
+        self.record_decisions(source, 1);
+    }
+
+    /// Counts `n` decisions from one source (a batch counts once per source).
+    pub fn record_decisions(&self, source: PolicySource, n: u64) {
+        if n > 0 {
+            self.decisions
+                .get_or_create(&SourceLabels {
+                    source: source.as_str(),
+                })
+                .inc_by(n);
+        }
     }
 
     /// Counts a worker step that did something.

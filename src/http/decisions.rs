@@ -6,12 +6,13 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::error::{ApiError, Problem};
-use super::extract::{JsonBody, RawJson, UserPath};
+use super::extract::{RawJson, UserPath};
 use super::parse::{self, Errors, Object};
 use crate::app::AppState;
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
 use crate::serving::decide::Decision;
+use crate::store::types::PolicySource;
 
 /// Most queries in one batch.
 pub const MAX_BATCH: usize = 1000;
@@ -157,16 +158,70 @@ fn parse_decision(body: &Value) -> Result<(Context, bool), ApiError> {
 )]
 pub async fn batch(
     State(state): State<AppState>,
-    JsonBody(body): JsonBody,
+    body: RawJson,
 ) -> Result<Json<BatchResponse>, ApiError> {
-    let queries = parse_batch(&body)?;
+    let queries = match fast_parse_batch(&body.0) {
+        Some(valid) => valid,
+        None => parse_batch(&body.value()?)?,
+    };
     let mut decisions = Vec::with_capacity(queries.len());
+    let mut by_source = [0u64; 3];
     for (user, context, explore) in queries {
         let decision = state.decider.decide(&user, context, explore).await?;
-        state.metrics.record_decision(decision.policy.source);
+        by_source[decision.policy.source as usize] += 1;
         decisions.push(decision);
     }
+    for source in [
+        PolicySource::Personal,
+        PolicySource::Population,
+        PolicySource::Default,
+    ] {
+        state
+            .metrics
+            .record_decisions(source, by_source[source as usize]);
+    }
     Ok(Json(BatchResponse { decisions }))
+}
+
+/// A valid batch parsed straight into its queries; `None` for anything else, which
+/// [`parse_batch`] then explains query by query.
+fn fast_parse_batch(bytes: &[u8]) -> Option<Vec<(UserId, Context, bool)>> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Fields {
+        front_gap_m: f64,
+        rear_gap_m: f64,
+        rear_speed_kph: f64,
+    }
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Query<'a> {
+        #[serde(borrow)]
+        user_id: std::borrow::Cow<'a, str>,
+        context: Fields,
+        explore: Option<bool>,
+    }
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Body<'a> {
+        #[serde(borrow)]
+        queries: Vec<Query<'a>>,
+    }
+    let body: Body<'_> = serde_json::from_slice(bytes).ok()?;
+    if body.queries.len() > MAX_BATCH {
+        return None;
+    }
+    body.queries
+        .into_iter()
+        .map(|q| {
+            let c = q.context;
+            Some((
+                UserId::parse(&q.user_id).ok()?,
+                Context::new([c.front_gap_m, c.rear_gap_m, c.rear_speed_kph]).ok()?,
+                q.explore.unwrap_or(false),
+            ))
+        })
+        .collect()
 }
 
 fn parse_batch(body: &Value) -> Result<Vec<(UserId, Context, bool)>, ApiError> {
