@@ -5,6 +5,7 @@
 //! foreign keys on so erasure cascades. Reads use a small pool; all writes go through the
 //! single group-commit [`writer`].
 
+mod feedback_batch;
 mod rows;
 pub mod tokens;
 mod writer;

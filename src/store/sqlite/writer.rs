@@ -9,7 +9,7 @@ use std::sync::Arc;
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::{mpsc, oneshot};
 
-use super::{tokens, writes};
+use super::{feedback_batch, tokens, writes};
 use crate::domain::ids::UserId;
 use crate::store::types::UserImport;
 use crate::store::types::{
@@ -162,8 +162,25 @@ async fn commit_batch(
 ) -> Result<Vec<Applied>, StoreError> {
     let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
     let mut results = Vec::with_capacity(batch.len());
-    for request in batch.iter() {
-        results.push(apply(&mut tx, &request.op).await?);
+    let mut i = 0;
+    while i < batch.len() {
+        // A run of feedback appends goes in with a few statements for the whole run.
+        let run: Vec<&NewFeedback> = batch[i..]
+            .iter()
+            .map_while(|r| match &r.op {
+                Op::Feedback(f) => Some(&**f),
+                _ => None,
+            })
+            .collect();
+        if run.len() > 1 {
+            i += run.len();
+            for outcome in feedback_batch::append_run(&mut tx, &run).await? {
+                results.push((Done::Feedback(outcome), Vec::new()));
+            }
+        } else {
+            results.push(apply(&mut tx, &batch[i].op).await?);
+            i += 1;
+        }
     }
     tx.commit().await?;
     Ok(results)

@@ -53,7 +53,7 @@ async fn ensure_user(
     Ok(next)
 }
 
-fn stored_feedback(row: &sqlx::sqlite::SqliteRow) -> WriteResult<StoredFeedback> {
+pub fn stored_feedback(row: &sqlx::sqlite::SqliteRow) -> WriteResult<StoredFeedback> {
     let source: Option<String> = row.try_get("policy_source")?;
     Ok(StoredFeedback {
         event_id: row.try_get("event_id")?,
