@@ -200,6 +200,9 @@ pub async fn run(
     let served = if args.role == crate::config::Role::Worker {
         tracing::info!("worker only: not serving HTTP");
         drop(listener);
+        // Nothing will use the handlers' state; holding it would keep the store, and so the
+        // writer, alive past shutdown.
+        drop(state);
         shutdown.cancelled().await;
         Ok(())
     } else {

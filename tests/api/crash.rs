@@ -105,3 +105,40 @@ async fn acknowledged_events_survive_sigkill_exactly_once() {
         .await;
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_stops_every_role_cleanly_with_acknowledged_writes_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("term.db");
+    let client = reqwest::Client::new();
+    for role in ["all", "api", "worker"] {
+        let mut server = ServerProcess::start(&db, &[("TACTICIAN_ROLE", role)]);
+        if role != "worker" {
+            let body = json!({"event_id": format!("term-{role}"), "reward": 1, "context": ctx(50.0, 30.0, 90.0), "action": "lane_keep"});
+            let r = client
+                .post(server.url("/v1/users/term/feedback"))
+                .json(&body)
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(r.status(), StatusCode::CREATED);
+        }
+        let status = std::process::Command::new("kill")
+            .args(["-TERM", &server.pid().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let exit = tokio::task::spawn_blocking(move || {
+            let code = server.child.wait().unwrap();
+            std::mem::forget(server);
+            code
+        });
+        let exit = tokio::time::timeout(Duration::from_secs(30), exit)
+            .await
+            .expect("the server did not stop on SIGTERM");
+        assert!(exit.unwrap().success(), "{role} exited with an error");
+    }
+    let (integrity, stored) = inspect(&db).await;
+    assert_eq!(integrity, "ok");
+    assert_eq!(stored.len(), 2);
+}

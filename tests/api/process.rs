@@ -15,7 +15,8 @@ pub struct ServerProcess {
 }
 
 impl ServerProcess {
-    /// Starts the binary on `db_path`, port 0, and waits for the address it logs.
+    /// Starts the binary on `db_path`, port 0, and waits for the address it logs (a worker-only
+    /// process gets `127.0.0.1:0`).
     pub fn start(db_path: &Path, env: &[(&str, &str)]) -> Self {
         let mut command = Command::new(env!("CARGO_BIN_EXE_tactician"));
         command
@@ -38,10 +39,15 @@ impl ServerProcess {
                 let Ok(v) = serde_json::from_str::<Value>(&line) else {
                     continue;
                 };
-                if v["fields"]["message"] == "listening"
-                    && let Some(tx) = tx.take()
-                {
-                    let _ = tx.send(v["fields"]["address"].as_str().unwrap_or("").to_string());
+                let message = v["fields"]["message"].as_str().unwrap_or("");
+                // A worker-only process serves no HTTP: its start is the signal.
+                let address = match message {
+                    "listening" => v["fields"]["address"].as_str().unwrap_or("").to_string(),
+                    m if m.starts_with("worker only") => "127.0.0.1:0".to_string(),
+                    _ => continue,
+                };
+                if let Some(tx) = tx.take() {
+                    let _ = tx.send(address);
                 }
             }
         });

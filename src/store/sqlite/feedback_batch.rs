@@ -35,7 +35,10 @@ pub async fn append_run(
     run: &[&NewFeedback],
 ) -> Result<Vec<Appended<StoredFeedback>>, StoreError> {
     // 1. Events already stored under these ids.
-    let keys: Vec<(&str, &str)> = run.iter().map(|f| (f.user_id.as_str(), f.event_id.as_str())).collect();
+    let keys: Vec<(&str, &str)> = run
+        .iter()
+        .map(|f| (f.user_id.as_str(), f.event_id.as_str()))
+        .collect();
     let mut existing: HashMap<Key, (Vec<u8>, StoredFeedback)> = HashMap::new();
     for row in sqlx::query(
         "SELECT f.event_id, f.user_id, f.decision_id, f.front_gap_m, f.rear_gap_m, f.rear_speed_kph,
@@ -77,9 +80,13 @@ pub async fn append_run(
     let mut created_keys: HashMap<Key, usize> = HashMap::new();
     for (i, f) in run.iter().enumerate() {
         let key = (f.user_id.to_string(), f.event_id.to_string());
-        let earlier = created_keys.get(&key).map(|&j| (run[j].fingerprint.to_vec(), stored(run[j])));
+        let earlier = created_keys
+            .get(&key)
+            .map(|&j| (run[j].fingerprint.to_vec(), stored(run[j])));
         let outcome = match earlier.or_else(|| existing.get(&key).cloned()) {
-            Some((fingerprint, event)) if fingerprint == f.fingerprint => Some(Appended::Duplicate(event)),
+            Some((fingerprint, event)) if fingerprint == f.fingerprint => {
+                Some(Appended::Duplicate(event))
+            }
             Some(_) => Some(Appended::Conflict(format!(
                 "event_id {} was already stored with other fields",
                 f.event_id
@@ -106,17 +113,26 @@ pub async fn append_run(
     // 4. Users seen for the first time.
     let users: Vec<&str> = {
         let mut seen = HashSet::new();
-        created.iter().map(|&i| run[i].user_id.as_str()).filter(|u| seen.insert(*u)).collect()
+        created
+            .iter()
+            .map(|&i| run[i].user_id.as_str())
+            .filter(|u| seen.insert(*u))
+            .collect()
     };
     let mut known = HashSet::new();
-    for row in sqlx::query("SELECT user_id FROM users WHERE user_id IN (SELECT value FROM json_each(?))")
-        .bind(rows::to_json(&users))
-        .fetch_all(&mut *conn)
-        .await?
+    for row in
+        sqlx::query("SELECT user_id FROM users WHERE user_id IN (SELECT value FROM json_each(?))")
+            .bind(rows::to_json(&users))
+            .fetch_all(&mut *conn)
+            .await?
     {
         known.insert(row.try_get::<String, _>(0)?);
     }
-    let new_users: Vec<&str> = users.iter().copied().filter(|u| !known.contains(*u)).collect();
+    let new_users: Vec<&str> = users
+        .iter()
+        .copied()
+        .filter(|u| !known.contains(*u))
+        .collect();
     if !new_users.is_empty() {
         let n = new_users.len() as i64;
         let last: i64 = sqlx::query(
@@ -128,8 +144,11 @@ pub async fn append_run(
         .await?
         .try_get(0)?;
         let now = run[created[0]].received_at.to_rfc3339();
-        let rows_json: Vec<(&str, i64)> =
-            new_users.iter().enumerate().map(|(k, u)| (*u, last - n + 1 + k as i64)).collect();
+        let rows_json: Vec<(&str, i64)> = new_users
+            .iter()
+            .enumerate()
+            .map(|(k, u)| (*u, last - n + 1 + k as i64))
+            .collect();
         sqlx::query(
             "INSERT INTO users (user_id, incarnation, created_at)
              SELECT json_extract(value, '$[0]'), json_extract(value, '$[1]'), ? FROM json_each(?)",
@@ -184,13 +203,18 @@ pub async fn append_run(
     let mut marks: HashMap<&str, (i64, i64, i64)> = HashMap::new();
     for &i in &created {
         let f = run[i];
-        let seq = seqs.get(&(f.user_id.to_string(), f.event_id.to_string())).copied().unwrap_or(0);
+        let seq = seqs
+            .get(&(f.user_id.to_string(), f.event_id.to_string()))
+            .copied()
+            .unwrap_or(0);
         let ms = f.received_at.unix_ms();
         let entry = marks.entry(f.user_id.as_str()).or_insert((0, ms, ms));
         *entry = (entry.0.max(seq), entry.1.min(ms), entry.2.max(ms));
     }
-    let marks_json: Vec<(&str, i64, i64, i64)> =
-        marks.iter().map(|(u, (seq, first, last))| (*u, *seq, *first, *last)).collect();
+    let marks_json: Vec<(&str, i64, i64, i64)> = marks
+        .iter()
+        .map(|(u, (seq, first, last))| (*u, *seq, *first, *last))
+        .collect();
     sqlx::query(
         "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq)
          SELECT json_extract(value, '$[0]'), json_extract(value, '$[2]'), json_extract(value, '$[3]'),
