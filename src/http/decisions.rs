@@ -113,21 +113,12 @@ pub async fn decide(
 fn fast_parse(bytes: &[u8]) -> Option<(Context, bool)> {
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
-    struct Fields {
-        front_gap_m: f64,
-        rear_gap_m: f64,
-        rear_speed_kph: f64,
-    }
-    #[derive(Deserialize)]
-    #[serde(deny_unknown_fields)]
     struct Body {
-        context: Fields,
+        context: Context,
         explore: Option<bool>,
     }
     let body: Body = serde_json::from_slice(bytes).ok()?;
-    let c = body.context;
-    let context = Context::new([c.front_gap_m, c.rear_gap_m, c.rear_speed_kph]).ok()?;
-    Some((context, body.explore.unwrap_or(false)))
+    Some((body.context, body.explore.unwrap_or(false)))
 }
 
 /// `{context, explore?}` with an error for every bad field.
@@ -188,17 +179,10 @@ pub async fn batch(
 fn fast_parse_batch(bytes: &[u8]) -> Option<Vec<(UserId, Context, bool)>> {
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
-    struct Fields {
-        front_gap_m: f64,
-        rear_gap_m: f64,
-        rear_speed_kph: f64,
-    }
-    #[derive(Deserialize)]
-    #[serde(deny_unknown_fields)]
     struct Query<'a> {
         #[serde(borrow)]
         user_id: std::borrow::Cow<'a, str>,
-        context: Fields,
+        context: Context,
         explore: Option<bool>,
     }
     #[derive(Deserialize)]
@@ -214,10 +198,9 @@ fn fast_parse_batch(bytes: &[u8]) -> Option<Vec<(UserId, Context, bool)>> {
     body.queries
         .into_iter()
         .map(|q| {
-            let c = q.context;
             Some((
                 UserId::parse(&q.user_id).ok()?,
-                Context::new([c.front_gap_m, c.rear_gap_m, c.rear_speed_kph]).ok()?,
+                q.context,
                 q.explore.unwrap_or(false),
             ))
         })

@@ -172,7 +172,7 @@ async fn commit_batch(
                 _ => None,
             })
             .collect();
-        if run.len() > 1 {
+        if !run.is_empty() {
             i += run.len();
             for outcome in feedback_batch::append_run(&mut tx, &run).await? {
                 results.push((Done::Feedback(outcome), Vec::new()));
@@ -186,12 +186,14 @@ async fn commit_batch(
     Ok(results)
 }
 
+fn unexpected_feedback() -> StoreError {
+    StoreError::Corrupt("a feedback append reached the single-operation path".into())
+}
+
 async fn apply(conn: &mut SqliteConnection, op: &Op) -> Result<Applied, StoreError> {
     Ok(match op {
-        Op::Feedback(f) => (
-            Done::Feedback(writes::append_feedback(conn, f).await?),
-            Vec::new(),
-        ),
+        // Feedback appends are taken in runs by `commit_batch`.
+        Op::Feedback(_) => return Err(unexpected_feedback()),
         Op::Demonstration(d) => {
             let (outcome, changes) = writes::append_demonstration(conn, d).await?;
             (Done::Demonstration(outcome), changes)

@@ -9,8 +9,8 @@ use super::rows;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::store::types::{
-    Appended, GateRecord, GateRecorded, NewDemonstration, NewFeedback, PopulationRecord,
-    ServedPolicy, StoredDemonstration, StoredFeedback,
+    Appended, GateRecord, GateRecorded, NewDemonstration, PopulationRecord, ServedPolicy,
+    StoredDemonstration, StoredFeedback,
 };
 use crate::store::{Change, StoreError};
 
@@ -70,96 +70,6 @@ pub fn stored_feedback(row: &sqlx::sqlite::SqliteRow) -> WriteResult<StoredFeedb
         occurred_at: rows::timestamp(row, "occurred_at")?,
         received_at: rows::timestamp(row, "received_at")?,
     })
-}
-
-pub async fn append_feedback(
-    conn: &mut SqliteConnection,
-    f: &NewFeedback,
-) -> WriteResult<Appended<StoredFeedback>> {
-    let existing = sqlx::query(
-        "SELECT event_id, user_id, decision_id, front_gap_m, rear_gap_m, rear_speed_kph, action,
-                reward, propensity, policy_source, model_version, occurred_at, received_at,
-                fingerprint
-         FROM feedback WHERE user_id = ? AND event_id = ?",
-    )
-    .bind(f.user_id.as_str())
-    .bind(f.event_id.as_str())
-    .fetch_optional(&mut *conn)
-    .await?;
-    if let Some(row) = existing {
-        let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
-        return Ok(if fingerprint == f.fingerprint {
-            Appended::Duplicate(stored_feedback(&row)?)
-        } else {
-            Appended::Conflict(format!(
-                "event_id {} was already stored with other fields",
-                f.event_id
-            ))
-        });
-    }
-    if let Some(decision) = &f.decision_id {
-        let redeemed =
-            sqlx::query("SELECT event_id FROM feedback WHERE user_id = ? AND decision_id = ?")
-                .bind(f.user_id.as_str())
-                .bind(decision)
-                .fetch_optional(&mut *conn)
-                .await?;
-        if let Some(row) = redeemed {
-            let by: String = row.try_get(0)?;
-            return Ok(Appended::Conflict(format!(
-                "the decision was already redeemed by event {by}"
-            )));
-        }
-    }
-    ensure_user(conn, &f.user_id, &f.received_at).await?;
-    let [front, rear, speed] = f.context.values();
-    let seq: i64 = sqlx::query(
-        "INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m, rear_gap_m,
-             rear_speed_kph, action, reward, propensity, policy_source, model_version,
-             occurred_at, received_at, fingerprint)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING seq",
-    )
-    .bind(f.event_id.as_str())
-    .bind(f.user_id.as_str())
-    .bind(f.decision_id.as_deref())
-    .bind(front)
-    .bind(rear)
-    .bind(speed)
-    .bind(f.action.as_str())
-    .bind(f.reward.as_i64())
-    .bind(f.propensity)
-    .bind(f.policy_source.map(|s| s.as_str()))
-    .bind(f.model_version)
-    .bind(f.occurred_at.to_rfc3339())
-    .bind(f.received_at.to_rfc3339())
-    .bind(&f.fingerprint[..])
-    .fetch_one(&mut *conn)
-    .await?
-    .try_get(0)?;
-    let now_ms = f.received_at.unix_ms();
-    sqlx::query(
-        "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq) VALUES (?, ?, ?, ?)
-         ON CONFLICT (user_id) DO UPDATE SET last_ms = excluded.last_ms, last_seq = excluded.last_seq",
-    )
-    .bind(f.user_id.as_str())
-    .bind(now_ms)
-    .bind(now_ms)
-    .bind(seq)
-    .execute(&mut *conn)
-    .await?;
-    Ok(Appended::Created(StoredFeedback {
-        event_id: f.event_id.to_string(),
-        user_id: f.user_id.to_string(),
-        decision_id: f.decision_id.clone(),
-        context: f.context,
-        action: f.action,
-        reward: f.reward,
-        propensity: f.propensity,
-        policy_source: f.policy_source,
-        model_version: f.model_version,
-        occurred_at: f.occurred_at,
-        received_at: f.received_at,
-    }))
 }
 
 pub async fn append_demonstration(
