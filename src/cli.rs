@@ -50,35 +50,23 @@ pub enum TokenCommand {
         /// A label for people.
         #[arg(long, default_value = "")]
         name: String,
-        /// Database URL.
-        #[arg(
-            long,
-            env = "TACTICIAN_DATABASE_URL",
-            default_value = "sqlite://tactician.db"
-        )]
-        database_url: String,
+        /// The database.
+        #[command(flatten)]
+        db: DatabaseArgs,
     },
     /// List tokens (never their secrets).
     List {
-        /// Database URL.
-        #[arg(
-            long,
-            env = "TACTICIAN_DATABASE_URL",
-            default_value = "sqlite://tactician.db"
-        )]
-        database_url: String,
+        /// The database.
+        #[command(flatten)]
+        db: DatabaseArgs,
     },
     /// Revoke a token; running servers refuse it within a second.
     Revoke {
         /// The token id.
         id: String,
-        /// Database URL.
-        #[arg(
-            long,
-            env = "TACTICIAN_DATABASE_URL",
-            default_value = "sqlite://tactician.db"
-        )]
-        database_url: String,
+        /// The database.
+        #[command(flatten)]
+        db: DatabaseArgs,
     },
 }
 
@@ -87,7 +75,15 @@ pub enum TokenCommand {
 pub struct BackupArgs {
     /// Where to write the copy (must not exist).
     pub path: std::path::PathBuf,
-    /// Database URL.
+    /// The database.
+    #[command(flatten)]
+    pub db: DatabaseArgs,
+}
+
+/// The database a command works on, beside or without a running server.
+#[derive(Debug, clap::Args)]
+pub struct DatabaseArgs {
+    /// Database URL; the file is created and migrated when missing.
     #[arg(
         long,
         env = "TACTICIAN_DATABASE_URL",
@@ -99,13 +95,9 @@ pub struct BackupArgs {
 /// Settings of `migrate`.
 #[derive(Debug, clap::Args)]
 pub struct MigrateArgs {
-    /// Database URL; the file is created when missing.
-    #[arg(
-        long,
-        env = "TACTICIAN_DATABASE_URL",
-        default_value = "sqlite://tactician.db"
-    )]
-    pub database_url: String,
+    /// The database.
+    #[command(flatten)]
+    pub db: DatabaseArgs,
 }
 
 /// Settings of `healthcheck`.
@@ -202,7 +194,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             role,
             user,
             name,
-            database_url,
+            db,
         } => {
             let user = user
                 .as_deref()
@@ -210,7 +202,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
                 .transpose()?;
             crate::auth::registry::check_binding(*role, user.as_ref())?;
             let issued = crate::auth::token::generate()?;
-            let mut conn = direct_connection(database_url).await?;
+            let mut conn = direct_connection(&db.database_url).await?;
             let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
             let record = tokens::create(
                 &mut tx,
@@ -233,8 +225,8 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             );
             eprintln!("The token is shown only now; store it safely.");
         }
-        TokenCommand::List { database_url } => {
-            let mut conn = direct_connection(database_url).await?;
+        TokenCommand::List { db } => {
+            let mut conn = direct_connection(&db.database_url).await?;
             println!(
                 "{:<14} {:<10} {:<24} {:<26} {:<26} name",
                 "id", "role", "user", "created_at", "revoked_at"
@@ -252,8 +244,8 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
                 );
             }
         }
-        TokenCommand::Revoke { id, database_url } => {
-            let mut conn = direct_connection(database_url).await?;
+        TokenCommand::Revoke { id, db } => {
+            let mut conn = direct_connection(&db.database_url).await?;
             let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
             let revoked =
                 tokens::revoke(&mut tx, id, &crate::domain::timestamp::Timestamp::now()).await?;

@@ -87,8 +87,8 @@ fn main() -> std::process::ExitCode {
         }
         Command::Migrate(args) => runtime().and_then(|rt| {
             rt.block_on(async {
-                let version = tactician::store::sqlite::migrate(&args.database_url).await?;
-                println!("migrated {} (SQLite {version})", args.database_url);
+                let version = tactician::store::sqlite::migrate(&args.db.database_url).await?;
+                println!("migrated {} (SQLite {version})", args.db.database_url);
                 Ok(())
             })
         }),
@@ -99,10 +99,11 @@ fn main() -> std::process::ExitCode {
         }
         Command::Backup(args) => runtime().and_then(|rt| {
             rt.block_on(async {
-                let size = tactician::store::sqlite::backup(&args.database_url, &args.path).await?;
+                let size =
+                    tactician::store::sqlite::backup(&args.db.database_url, &args.path).await?;
                 println!(
                     "backed up {} to {} ({size} bytes)",
-                    args.database_url,
+                    args.db.database_url,
                     args.path.display()
                 );
                 Ok(())
