@@ -116,15 +116,16 @@ bench_mixed() {
     local alone="" mixed="" ap="" mp=""
     for _ in $(seq "$ROUNDS"); do
         read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); alone+=" $r"; ap+=" $p"
-        # 20 connections × one request per 10 ms = 2 000 feedback events/s over 200 users.
-        MODE=feedback USERS=200 DELAY_MS=10 wrk -t1 -c20 -d"$((DURATION + 2))s" -s "$lua/requests.lua" "http://$address" > "$work/writer.out" &
+        # 40 connections, each pausing 18 ms after an answer (≈ 2 ms): about 2 000 feedback
+        # events/s over 200 users; the rate reached is printed.
+        MODE=feedback USERS=200 DELAY_MS=18 wrk -t1 -c40 -d"$((DURATION + 2))s" -s "$lua/requests.lua" "http://$address" > "$work/writer.out" &
         local writer=$!
         sleep 1
         read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); mixed+=" $r"; mp+=" $p"
         wait "$writer"
     done
     report mixed "$alone" "$mixed" "$ap" "$mp"
-    echo "mixed      feedback side: $(grep '^RESULT' "$work/writer.out")"
+    awk '/^RESULT/ { split($2, ok, "="); split($6, d, "="); printf "mixed      feedback side: %.0f events/s accepted (last round)\n", ok[2] / (d[2] / 1e6) }' "$work/writer.out"
     kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
 }
 
