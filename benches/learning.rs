@@ -16,7 +16,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tactician::learn::network::{Policy, Sample};
-use tactician::learn::split::split;
+use tactician::learn::split::split_feedback;
 use tactician::learn::trainer::{Hyperparams, train};
 use tactician::sim::subjects::{PANEL, run_protocol};
 
@@ -163,9 +163,7 @@ fn full_retrain(c: &mut Criterion) {
     g.sample_size(30);
     for (i, subject) in PANEL[..3].iter().enumerate() {
         let session = run_protocol(subject, &mut ChaCha8Rng::seed_from_u64(i as u64));
-        let (t, v) = split(&session.feedback, 0.2, |(id, _)| id.as_bytes().to_vec());
-        let t: Vec<_> = t.into_iter().map(|(_, f)| f).collect();
-        let v: Vec<_> = v.into_iter().map(|(_, f)| f).collect();
+        let (t, v) = split_feedback(&session.feedback, 0.2);
         g.bench_function(subject.name, |b| {
             b.iter(|| train(black_box(&t), &v, &hp, 3).unwrap())
         });

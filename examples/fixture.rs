@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tactician::domain::ids::{EventId, UserId};
 use tactician::domain::timestamp::Timestamp;
-use tactician::learn::split::is_validation;
+use tactician::learn::split::split_feedback;
 use tactician::learn::trainer::{Hyperparams, train};
 use tactician::sim::subjects::{PANEL, run_protocol};
 use tactician::store::sqlite::{SqliteSettings, SqliteStore};
@@ -27,14 +27,7 @@ impl ChangeSink for Ignore {
 fn user(i: u64, events: usize, hp: &tactician::learn::trainer::ValidHyperparams) -> UserImport {
     let session = run_protocol(&PANEL[(i % 3) as usize], &mut ChaCha8Rng::seed_from_u64(i));
     let kept = &session.feedback[..events.min(session.feedback.len())];
-    let (mut training, mut validation) = (Vec::new(), Vec::new());
-    for (id, f) in kept {
-        if is_validation(id.as_bytes(), 0.2) {
-            validation.push(*f)
-        } else {
-            training.push(*f)
-        }
-    }
+    let (training, validation) = split_feedback(kept, 0.2);
     let model = train(&training, &validation, hp, i)
         .ok()
         .map(|t| (t.policy, t.report));

@@ -411,7 +411,7 @@ mod tests {
     use super::*;
     use crate::domain::action::Reward;
     use crate::domain::context::paper_grid;
-    use crate::learn::split::split;
+    use crate::learn::split::split_feedback;
     use crate::sim::subjects::{PANEL, run_protocol};
 
     fn hp() -> ValidHyperparams {
@@ -447,17 +447,9 @@ mod tests {
             .collect()
     }
 
-    fn split_ids(data: &[(String, Feedback)]) -> (Vec<Feedback>, Vec<Feedback>) {
-        let (t, v) = split(data, 0.2, |(id, _)| id.as_bytes().to_vec());
-        (
-            t.into_iter().map(|(_, f)| f).collect(),
-            v.into_iter().map(|(_, f)| f).collect(),
-        )
-    }
-
     #[test]
     fn learns_a_noiseless_rule_and_stops_by_the_stop_rule() {
-        let (training, validation) = split_ids(&noiseless());
+        let (training, validation) = split_feedback(&noiseless(), 0.2);
         let trained = train(&training, &validation, &hp(), 1).unwrap();
         let r = &trained.report;
         assert_eq!(r.stop_reason, StopReason::Converged);
@@ -474,7 +466,7 @@ mod tests {
     fn the_same_inputs_and_seed_give_the_same_model_bit_for_bit() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let session = run_protocol(&PANEL[0], &mut rng);
-        let (training, validation) = split_ids(&session.feedback);
+        let (training, validation) = split_feedback(&session.feedback, 0.2);
         let a = train(&training, &validation, &hp(), 42).unwrap();
         let b = train(&training, &validation, &hp(), 42).unwrap();
         let bits = |t: &Trained| {
@@ -494,7 +486,7 @@ mod tests {
     fn the_curve_has_at_most_the_limit_of_evenly_spaced_points_ending_at_the_last_step() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let session = run_protocol(&PANEL[3], &mut rng); // inconsistent: runs to the cap
-        let (training, validation) = split_ids(&session.feedback);
+        let (training, validation) = split_feedback(&session.feedback, 0.2);
         let capped = Hyperparams {
             step_cap: 4321,
             ..Hyperparams::default()
@@ -520,7 +512,7 @@ mod tests {
 
     #[test]
     fn the_stop_rule_needs_the_accuracy_floor_as_well_as_stability() {
-        let (training, validation) = split_ids(&noiseless());
+        let (training, validation) = split_feedback(&noiseless(), 0.2);
         let unreachable = Hyperparams {
             stop_min_validation_accuracy: 1.0,
             step_cap: 3000,
@@ -541,7 +533,7 @@ mod tests {
     fn reading_rho_as_an_l2_penalty_of_one_crushes_the_model_to_one_action() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let session = run_protocol(&PANEL[0], &mut rng);
-        let (training, validation) = split_ids(&session.feedback);
+        let (training, validation) = split_feedback(&session.feedback, 0.2);
         let constant = train(&training, &validation, &hp(), 7).unwrap();
         let l2 = Hyperparams {
             regularization: Regularization::L2(1.0),
@@ -563,7 +555,7 @@ mod tests {
 
     #[test]
     fn empty_sets_and_bad_settings_are_refused() {
-        let (training, validation) = split_ids(&noiseless());
+        let (training, validation) = split_feedback(&noiseless(), 0.2);
         assert_eq!(
             train(&[], &validation, &hp(), 0).unwrap_err(),
             TrainError::EmptyTrainingSet

@@ -11,13 +11,13 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::subjects::{PANEL, Session, Subject, run_protocol};
+use crate::learn::Demonstration;
 use crate::learn::consistency::consistency;
 use crate::learn::evaluation::{cross_matrix, customized_means};
 use crate::learn::gate::{GateSettings, Verdict, evaluate};
 use crate::learn::network::Policy;
-use crate::learn::split::is_validation;
+use crate::learn::split::split_feedback;
 use crate::learn::trainer::{ValidHyperparams, train};
-use crate::learn::{Demonstration, Feedback};
 
 /// What to replay.
 #[derive(Debug, Clone)]
@@ -128,14 +128,7 @@ fn run_subject(exp: &Experiment, seed: u64, index: usize) -> Outcome {
     let Session { feedback, test_set } = run_protocol(subject, &mut rng);
     let counts = consistency(feedback.iter().map(|(_, f)| f));
     let outcome = evaluate(feedback.len() as u64, counts, &exp.gate, || {
-        let (mut training, mut validation) = (Vec::<Feedback>::new(), Vec::new());
-        for (id, f) in &feedback {
-            if is_validation(id.as_bytes(), exp.validation_fraction) {
-                validation.push(*f);
-            } else {
-                training.push(*f);
-            }
-        }
+        let (training, validation) = split_feedback(&feedback, exp.validation_fraction);
         train(
             &training,
             &validation,

@@ -11,7 +11,7 @@ use super::{Step, Worker};
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
 use crate::learn::gate::judge_candidate;
-use crate::learn::split::is_validation;
+use crate::learn::split::split_feedback;
 use crate::learn::trainer::train;
 use crate::store::StoreError;
 use crate::store::types::{PopulationInput, PopulationRecord};
@@ -129,14 +129,7 @@ impl Worker {
         self.metrics.trainings_running.inc();
         let trained = tokio::task::spawn_blocking(move || {
             let events = sample_events(pooled, settings.population_max_events, settings.seed);
-            let (mut training, mut validation) = (Vec::new(), Vec::new());
-            for (id, f) in &events {
-                if is_validation(id.as_bytes(), settings.validation_fraction) {
-                    validation.push(*f);
-                } else {
-                    training.push(*f);
-                }
-            }
+            let (training, validation) = split_feedback(&events, settings.validation_fraction);
             let result = train(&training, &validation, &settings.hyperparams, settings.seed);
             (events.len(), judge_candidate(result, &settings.gate))
         })

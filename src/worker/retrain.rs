@@ -5,7 +5,7 @@ use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
 use crate::learn::consistency::consistency;
 use crate::learn::gate::evaluate;
-use crate::learn::split::is_validation;
+use crate::learn::split::split_feedback;
 use crate::learn::trainer::train;
 use crate::store::StoreError;
 use crate::store::types::{Claim, GateRecord, GateRecorded, RetrainJob};
@@ -48,14 +48,7 @@ impl Worker {
             let feedback: Vec<Feedback> = data.iter().map(|(_, f)| *f).collect();
             let counts = consistency(&feedback);
             let outcome = evaluate(feedback.len() as u64, counts, &settings.gate, || {
-                let (mut training, mut validation) = (Vec::new(), Vec::new());
-                for (id, f) in &data {
-                    if is_validation(id.as_bytes(), settings.validation_fraction) {
-                        validation.push(*f);
-                    } else {
-                        training.push(*f);
-                    }
-                }
+                let (training, validation) = split_feedback(&data, settings.validation_fraction);
                 train(&training, &validation, &settings.hyperparams, seed)
             });
             (feedback.len(), counts, outcome)
