@@ -6,6 +6,11 @@ use tactician::config::{LogFormat, ServeArgs};
 use tokio_util::sync::CancellationToken;
 use tracing_subscriber::EnvFilter;
 
+/// mimalloc instead of the system allocator: glibc's malloc/free took 13 % of the decision
+/// path's CPU under load (`perf`), mostly per-request buffers freed on another thread.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 type Error = Box<dyn std::error::Error>;
 
 fn init_logging(format: LogFormat) {

@@ -13,6 +13,8 @@
 pub mod registry;
 pub mod token;
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 use crate::domain::ids::UserId;
@@ -69,8 +71,8 @@ pub enum Principal {
     Anonymous,
     /// A valid token.
     Token {
-        /// Its id.
-        id: String,
+        /// Its id (shared: it keys the rate limiter on every request).
+        id: Arc<str>,
         /// Its role.
         role: Role,
         /// The user an `hmi` token is bound to.
@@ -78,19 +80,19 @@ pub enum Principal {
     },
 }
 
-/// What an operation needs.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Permission {
+/// What an operation needs; borrows the route's user id from the request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Permission<'a> {
     /// No token needed.
     Public,
     /// A decision for this user.
-    Decide(UserId),
+    Decide(&'a str),
     /// The batch endpoint.
     DecideBatch,
     /// Writing feedback or demonstrations for this user.
-    WriteUser(UserId),
+    WriteUser(&'a str),
     /// Reading this user's model state.
-    ReadUserModel(UserId),
+    ReadUserModel(&'a str),
     /// Any other dashboard read.
     Read,
     /// Erasure and tokens.
@@ -99,7 +101,7 @@ pub enum Permission {
 
 impl Principal {
     /// Whether this caller may do what `needed` describes.
-    pub fn may(&self, needed: &Permission) -> bool {
+    pub fn may(&self, needed: &Permission<'_>) -> bool {
         let (role, bound) = match self {
             Self::Anonymous => return true,
             Self::Token { role, user, .. } => (*role, user.as_ref()),
@@ -110,7 +112,7 @@ impl Principal {
             (
                 Role::Hmi,
                 Permission::Decide(u) | Permission::WriteUser(u) | Permission::ReadUserModel(u),
-            ) => bound == Some(u),
+            ) => bound.is_some_and(|b| b.as_str() == *u),
             (Role::Dashboard, Permission::ReadUserModel(_) | Permission::Read) => true,
             _ => false,
         }
@@ -131,13 +133,12 @@ mod tests {
 
     #[test]
     fn an_hmi_token_reaches_only_its_own_user() {
-        let a = UserId::parse("a").unwrap();
-        let b = UserId::parse("b").unwrap();
+        let (a, b) = ("a", "b");
         let hmi = token(Role::Hmi, Some("a"));
-        assert!(hmi.may(&Permission::WriteUser(a.clone())));
-        assert!(hmi.may(&Permission::ReadUserModel(a.clone())));
+        assert!(hmi.may(&Permission::WriteUser(a)));
+        assert!(hmi.may(&Permission::ReadUserModel(a)));
         assert!(hmi.may(&Permission::Decide(a)));
-        assert!(!hmi.may(&Permission::WriteUser(b.clone())));
+        assert!(!hmi.may(&Permission::WriteUser(b)));
         assert!(!hmi.may(&Permission::ReadUserModel(b)));
         assert!(!hmi.may(&Permission::DecideBatch));
         assert!(!hmi.may(&Permission::Read));
@@ -145,13 +146,13 @@ mod tests {
 
     #[test]
     fn roles_follow_the_table() {
-        let u = UserId::parse("u").unwrap();
+        let u = "u";
         let fleet = token(Role::Fleet, None);
         let dash = token(Role::Dashboard, None);
-        assert!(fleet.may(&Permission::Decide(u.clone())) && fleet.may(&Permission::DecideBatch));
-        assert!(!fleet.may(&Permission::WriteUser(u.clone())) && !fleet.may(&Permission::Read));
-        assert!(dash.may(&Permission::Read) && dash.may(&Permission::ReadUserModel(u.clone())));
-        assert!(!dash.may(&Permission::Decide(u.clone())) && !dash.may(&Permission::Admin));
+        assert!(fleet.may(&Permission::Decide(u)) && fleet.may(&Permission::DecideBatch));
+        assert!(!fleet.may(&Permission::WriteUser(u)) && !fleet.may(&Permission::Read));
+        assert!(dash.may(&Permission::Read) && dash.may(&Permission::ReadUserModel(u)));
+        assert!(!dash.may(&Permission::Decide(u)) && !dash.may(&Permission::Admin));
         assert!(token(Role::Admin, None).may(&Permission::Admin));
         assert!(!fleet.may(&Permission::Admin));
         assert!(Principal::Anonymous.may(&Permission::Admin));

@@ -3,7 +3,7 @@
 //! [`REFRESH_INTERVAL`].
 
 use std::collections::HashMap;
-use std::sync::RwLock;
+use std::sync::{Arc, RwLock};
 use std::time::Duration;
 
 use super::token::{matches, split};
@@ -32,10 +32,17 @@ pub enum AuthError {
     Invalid,
 }
 
+/// An active token as requests need it.
+struct Active {
+    /// Shared with every [`Principal`] it authenticates.
+    id: Arc<str>,
+    record: TokenRecord,
+}
+
 #[derive(Default)]
 struct Snapshot {
     version: i64,
-    active: HashMap<String, TokenRecord>,
+    active: HashMap<String, Active>,
 }
 
 /// Active tokens, and whether anonymous access is allowed while none exists.
@@ -87,20 +94,20 @@ impl TokenRegistry {
             Some((id, secret)) => snapshot
                 .active
                 .get(id)
-                .filter(|t| matches(secret, &t.secret_hash)),
+                .filter(|t| matches(secret, &t.record.secret_hash)),
             None => None,
         };
         let found = found.or_else(|| {
             snapshot
                 .active
                 .get(ENV_ADMIN_ID)
-                .filter(|t| matches(presented, &t.secret_hash))
+                .filter(|t| matches(presented, &t.record.secret_hash))
         });
         let token = found.ok_or(AuthError::Invalid)?;
         Ok(Principal::Token {
-            id: token.id.clone(),
-            role: token.role,
-            user: token.user_id.clone(),
+            id: Arc::clone(&token.id),
+            role: token.record.role,
+            user: token.record.user_id.clone(),
         })
     }
 
@@ -116,12 +123,15 @@ impl TokenRegistry {
         {
             return Ok(());
         }
-        let active: HashMap<String, TokenRecord> = store
+        let active: HashMap<String, Active> = store
             .list_tokens()
             .await?
             .into_iter()
             .filter(|t| t.revoked_at.is_none())
-            .map(|t| (t.id.clone(), t))
+            .map(|t| {
+                let id = Arc::from(t.id.as_str());
+                (t.id.clone(), Active { id, record: t })
+            })
             .collect();
         *self.snapshot.write().unwrap_or_else(|p| p.into_inner()) = Snapshot { version, active };
         Ok(())

@@ -2,6 +2,8 @@
 
 use std::fmt;
 
+use compact_str::CompactString;
+
 /// Longest accepted identifier.
 pub const MAX_ID_LEN: usize = 128;
 
@@ -39,12 +41,17 @@ macro_rules! id_type {
     ($name:ident, $kind:literal, $doc:literal) => {
         #[doc = $doc]
         #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
-        pub struct $name(String);
+        pub struct $name(CompactString);
 
         impl $name {
             /// Checks length (1–128) and alphabet (`[A-Za-z0-9._:-]`).
             pub fn parse(text: &str) -> Result<Self, IdError> {
-                check($kind, text).map(|()| Self(text.to_string()))
+                check($kind, text).map(|()| Self(CompactString::new(text)))
+            }
+
+            /// Checks the rules without keeping the text.
+            pub fn check(text: &str) -> Result<(), IdError> {
+                check($kind, text)
             }
 
             /// The identifier's text.

@@ -4,22 +4,23 @@
 
 use std::collections::HashMap;
 use std::num::NonZeroU32;
+use std::sync::Arc;
 
 use axum::RequestPartsExt;
-use axum::extract::{MatchedPath, Path, Request, State};
+use axum::extract::{Path, Request};
 use axum::http::{HeaderValue, Method, StatusCode, header};
-use axum::middleware::Next;
 use axum::response::Response;
 use governor::{DefaultKeyedRateLimiter, Quota, RateLimiter};
 
 use super::error::problem_response;
+use super::extract::raw_user_segment;
 use crate::app::AppState;
 use crate::auth::{Permission, Principal};
 use crate::domain::ids::UserId;
 
 /// Requests per second allowed to each token, with a burst of the same size.
 pub struct TokenRateLimit {
-    limiter: DefaultKeyedRateLimiter<String>,
+    limiter: DefaultKeyedRateLimiter<Arc<str>>,
 }
 
 impl TokenRateLimit {
@@ -31,14 +32,14 @@ impl TokenRateLimit {
         })
     }
 
-    fn check(&self, key: &str) -> bool {
-        self.limiter.check_key(&key.to_string()).is_ok()
+    fn check(&self, key: &Arc<str>) -> bool {
+        self.limiter.check_key(key).is_ok()
     }
 }
 
-/// What `method route` needs, with the route's `{user_id}` when it has one.
-pub fn permission(method: &Method, route: &str, user: Option<UserId>) -> Permission {
-    let user_or_deny = |f: fn(UserId) -> Permission| user.clone().map_or(Permission::Admin, f);
+/// What `method route` needs, with the route's `{user_id}` when it has a valid one.
+pub fn permission<'a>(method: &Method, route: &str, user: Option<&'a str>) -> Permission<'a> {
+    let user_or_deny = |f: fn(&'a str) -> Permission<'a>| user.map_or(Permission::Admin, f);
     match (method.as_str(), route) {
         (_, "/healthz" | "/readyz" | "/openapi.json") => Permission::Public,
         ("POST", "/v1/users/{user_id}/decisions") => user_or_deny(Permission::Decide),
@@ -60,64 +61,61 @@ fn unauthorized(detail: String) -> Response {
     r
 }
 
-/// The middleware; runs after routing so it knows the route template.
-pub async fn authorize(State(state): State<AppState>, request: Request, next: Next) -> Response {
+/// Lets the request through, or answers `401`, `403` or `429`. Runs after routing (see
+/// [`super::edge::guard`]), so it knows the route template.
+pub async fn admit(state: &AppState, route: &str, request: Request) -> Result<Request, Response> {
     let (mut parts, body) = request.into_parts();
-    let route = parts
-        .extensions
-        .get::<MatchedPath>()
-        .map(|p| p.as_str().to_string())
-        .unwrap_or_default();
-    // The user is the fourth path segment of every `{user_id}` route; ids need no
-    // percent-encoding, so only an encoded segment takes the (allocating) extractor.
+    let decoded;
     let user = if route.contains("{user_id}") {
-        let raw = parts.uri.path().split('/').nth(3).unwrap_or("");
+        let raw = raw_user_segment(parts.uri.path()).unwrap_or("");
         if raw.contains('%') {
-            parts
+            decoded = parts
                 .extract::<Path<HashMap<String, String>>>()
                 .await
                 .ok()
-                .and_then(|p| p.get("user_id").and_then(|u| UserId::parse(u).ok()))
+                .and_then(|mut p| p.remove("user_id"));
+            decoded.as_deref()
         } else {
-            UserId::parse(raw).ok()
+            Some(raw)
         }
+        .filter(|u| UserId::check(u).is_ok())
     } else {
         None
     };
-    let needed = permission(&parts.method, &route, user);
-    if needed != Permission::Public {
-        let header = parts
-            .headers
-            .get(header::AUTHORIZATION)
-            .map(|v| v.to_str().unwrap_or("\u{0}"));
-        let principal = match state.tokens.authenticate(header) {
-            Ok(p) => p,
-            Err(e) => return unauthorized(e.to_string()),
-        };
-        if !principal.may(&needed) {
-            let detail = match &principal {
-                Principal::Token { role, .. } => format!(
-                    "a {} token may not call {} {route}",
-                    role.as_str(),
-                    parts.method
-                ),
-                Principal::Anonymous => "not allowed".to_string(),
-            };
-            return problem_response(StatusCode::FORBIDDEN, detail, None);
-        }
-        if let (Some(limit), Principal::Token { id, .. }) = (&state.rate_limit, &principal)
-            && !limit.check(id)
-        {
-            let mut r = problem_response(
-                StatusCode::TOO_MANY_REQUESTS,
-                "this token's request rate is over its limit; retry shortly".into(),
-                None,
-            );
-            r.headers_mut()
-                .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
-            return r;
-        }
-        parts.extensions.insert(principal);
+    let needed = permission(&parts.method, route, user);
+    if needed == Permission::Public {
+        return Ok(Request::from_parts(parts, body));
     }
-    next.run(Request::from_parts(parts, body)).await
+    let header = parts
+        .headers
+        .get(header::AUTHORIZATION)
+        .map(|v| v.to_str().unwrap_or("\u{0}"));
+    let principal = state
+        .tokens
+        .authenticate(header)
+        .map_err(|e| unauthorized(e.to_string()))?;
+    if !principal.may(&needed) {
+        let detail = match &principal {
+            Principal::Token { role, .. } => format!(
+                "a {} token may not call {} {route}",
+                role.as_str(),
+                parts.method
+            ),
+            Principal::Anonymous => "not allowed".to_string(),
+        };
+        return Err(problem_response(StatusCode::FORBIDDEN, detail, None));
+    }
+    if let (Some(limit), Principal::Token { id, .. }) = (&state.rate_limit, &principal)
+        && !limit.check(id)
+    {
+        let mut r = problem_response(
+            StatusCode::TOO_MANY_REQUESTS,
+            "this token's request rate is over its limit; retry shortly".into(),
+            None,
+        );
+        r.headers_mut()
+            .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+        return Err(r);
+    }
+    Ok(Request::from_parts(parts, body))
 }

@@ -1,18 +1,22 @@
 //! `POST /v1/users/{user_id}/decisions` and `POST /v1/decisions/batch`.
 
-use axum::Json;
 use axum::extract::State;
+use axum::response::Response;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::error::{ApiError, Problem};
 use super::extract::{RawJson, UserPath};
+use super::json;
 use super::parse::{self, Errors, Object};
 use crate::app::AppState;
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
 use crate::serving::decide::Decision;
 use crate::store::types::PolicySource;
+
+/// About the size of one decision's JSON; ids of up to 24 characters fit.
+const DECISION_BYTES: usize = 352;
 
 /// Most queries in one batch.
 pub const MAX_BATCH: usize = 1000;
@@ -98,14 +102,14 @@ pub async fn decide(
     State(state): State<AppState>,
     UserPath(user): UserPath,
     body: RawJson,
-) -> Result<Json<Decision>, ApiError> {
+) -> Result<Response, ApiError> {
     let (context, explore) = match fast_parse(&body.0) {
         Some(valid) => valid,
         None => parse_decision(&body.value()?)?,
     };
     let decision = state.decider.decide(&user, context, explore).await?;
     state.metrics.record_decision(decision.policy.source);
-    Ok(Json(decision))
+    json::sized(&decision, DECISION_BYTES)
 }
 
 /// The common case, a valid body, parsed straight into its fields; `None` for anything else,
@@ -147,10 +151,7 @@ fn parse_decision(body: &Value) -> Result<(Context, bool), ApiError> {
         (status = 422, description = "Invalid fields; the pointer names the query", body = Problem, content_type = "application/problem+json"),
     )
 )]
-pub async fn batch(
-    State(state): State<AppState>,
-    body: RawJson,
-) -> Result<Json<BatchResponse>, ApiError> {
+pub async fn batch(State(state): State<AppState>, body: RawJson) -> Result<Response, ApiError> {
     let queries = match fast_parse_batch(&body.0) {
         Some(valid) => valid,
         None => parse_batch(&body.value()?)?,
@@ -171,7 +172,8 @@ pub async fn batch(
             .metrics
             .record_decisions(source, by_source[source as usize]);
     }
-    Ok(Json(BatchResponse { decisions }))
+    let capacity = 16 + decisions.len() * (DECISION_BYTES + 1);
+    json::sized(&BatchResponse { decisions }, capacity)
 }
 
 /// A valid batch parsed straight into its queries; `None` for anything else, which

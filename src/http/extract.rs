@@ -14,14 +14,21 @@ use crate::domain::ids::UserId;
 pub struct JsonBody(pub Value);
 
 fn is_json(content_type: &str) -> bool {
-    let essence = content_type
-        .split(';')
-        .next()
-        .unwrap_or("")
-        .trim()
-        .to_ascii_lowercase();
-    essence == "application/json"
-        || (essence.starts_with("application/") && essence.ends_with("+json"))
+    let essence = content_type.split(';').next().unwrap_or("").trim();
+    let lower_starts = |prefix: &str| {
+        essence
+            .get(..prefix.len())
+            .is_some_and(|p| p.eq_ignore_ascii_case(prefix))
+    };
+    let lower_ends = |suffix: &str| {
+        essence
+            .len()
+            .checked_sub(suffix.len())
+            .and_then(|at| essence.get(at..))
+            .is_some_and(|s| s.eq_ignore_ascii_case(suffix))
+    };
+    essence.eq_ignore_ascii_case("application/json")
+        || (lower_starts("application/") && lower_ends("+json"))
 }
 
 impl<S: Send + Sync> FromRequest<S> for JsonBody {
@@ -77,6 +84,13 @@ impl<S: Send + Sync> FromRequest<S> for RawJson {
     }
 }
 
+/// The `{user_id}` segment as sent: the fourth of every `/v1/users/{user_id}…` route. Valid
+/// ids need no percent-encoding, so only an encoded one needs the (allocating) `Path`
+/// extractor to decode it.
+pub fn raw_user_segment(path: &str) -> Option<&str> {
+    path.split('/').nth(3)
+}
+
 /// The `{user_id}` path segment, checked: `422` when it breaks the id rules.
 pub struct UserPath(pub UserId);
 
@@ -84,6 +98,11 @@ impl<S: Send + Sync> FromRequestParts<S> for UserPath {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
+        if let Some(raw) = raw_user_segment(parts.uri.path()).filter(|r| !r.contains('%')) {
+            return UserId::parse(raw)
+                .map(UserPath)
+                .map_err(|e| ApiError::field("/user_id", e.detail));
+        }
         let Path(raw) = Path::<String>::from_request_parts(parts, state)
             .await
             .map_err(|e| {

@@ -7,35 +7,31 @@
 
 pub mod auth;
 pub mod decisions;
+pub mod edge;
 pub mod error;
 pub mod evaluation;
 pub mod extract;
 pub mod feedback;
+pub mod json;
 pub mod models;
 pub mod ops;
 pub mod parse;
 pub mod tokens;
 pub mod users;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use axum::Router;
-use axum::body::Body;
-use axum::error_handling::HandleErrorLayer;
-use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::extract::{DefaultBodyLimit, Request};
 use axum::http::{HeaderValue, Method, StatusCode, header};
-use axum::middleware::{self, Next};
+use axum::middleware;
 use axum::response::Response;
 use axum::routing::{delete, get, post};
-use tower::ServiceBuilder;
-use tower::limit::GlobalConcurrencyLimitLayer;
-use tower::load_shed::LoadShedLayer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
-use tower_http::timeout::TimeoutLayer;
-use tower_http::trace::TraceLayer;
 use utoipa::OpenApi;
 
 use crate::app::AppState;
+pub use edge::ROUTES;
 use error::problem_response;
 
 /// Body limit of every route but the batch route.
@@ -154,8 +150,15 @@ pub struct EdgeSettings {
     pub cors_allowed_origins: Vec<String>,
 }
 
-/// Every route with its middleware.
-pub fn router(state: AppState, edge: &EdgeSettings) -> Router {
+/// Every route with its middleware: [`edge::guard`] on every route (load shedding, auth,
+/// timeout, metrics), problem+json for unknown routes and methods, body limits, and CORS
+/// when origins are configured.
+pub fn router(state: AppState, settings: &EdgeSettings) -> Router {
+    let guard = edge::Edge::new(
+        state.clone(),
+        settings.max_concurrent_requests,
+        settings.request_timeout,
+    );
     let api = Router::new()
         .route("/v1/users/{user_id}/decisions", post(decisions::decide))
         .route(
@@ -182,43 +185,15 @@ pub fn router(state: AppState, edge: &EdgeSettings) -> Router {
         .route("/openapi.json", get(ops::openapi))
         .route("/v1/tokens", post(tokens::create).get(tokens::list))
         .route("/v1/tokens/{id}", delete(tokens::revoke))
-        .route_layer(middleware::from_fn_with_state(
-            state.clone(),
-            auth::authorize,
-        ))
+        .route_layer(middleware::from_fn_with_state(guard, edge::guard))
         .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(BODY_LIMIT));
-    let mut app = api
-        .layer(middleware::map_response(problem_for_bare_errors))
-        .layer(TimeoutLayer::with_status_code(
-            StatusCode::SERVICE_UNAVAILABLE,
-            edge.request_timeout,
-        ))
-        .layer(middleware::from_fn_with_state(state.clone(), track))
-        .layer(
-            ServiceBuilder::new()
-                .layer(HandleErrorLayer::new(shed))
-                .layer(LoadShedLayer::new())
-                .layer(GlobalConcurrencyLimitLayer::new(
-                    edge.max_concurrent_requests.max(1),
-                )),
-        )
-        // Server errors are logged once where they are handled (ApiError); a shed request is
-        // not an error worth a log line, so the trace layer reports no failures itself.
-        .layer(TraceLayer::new_for_http().on_failure(()));
-    if let Some(cors) = cors(&edge.cors_allowed_origins) {
-        app = app.layer(cors);
-    }
-    app.with_state(state)
-}
-
-/// Answers a request the concurrency limit has no room for, at once.
-async fn shed(_: tower::BoxError) -> Response {
-    problem_response(
-        StatusCode::SERVICE_UNAVAILABLE,
-        "the service is at capacity; retry shortly".into(),
-        None,
-    )
+    let api = match cors(&settings.cors_allowed_origins) {
+        Some(cors) => api.layer(cors),
+        None => api,
+    };
+    api.with_state(state)
 }
 
 fn cors(origins: &[String]) -> Option<CorsLayer> {
@@ -243,85 +218,11 @@ async fn not_found(request: Request) -> Response {
     )
 }
 
-/// Gives error responses produced outside our handlers (405, a timeout) the problem+json
-/// shape every other error has.
-async fn problem_for_bare_errors(response: Response) -> Response {
-    let status = response.status();
-    let is_problem = response
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.starts_with("application/problem+json"));
-    if status.as_u16() < 400 || is_problem {
-        return response;
-    }
-    let detail = match status {
-        StatusCode::METHOD_NOT_ALLOWED => "this method is not allowed on this route".to_string(),
-        StatusCode::SERVICE_UNAVAILABLE => "the request took too long; retry shortly".to_string(),
-        other => other.canonical_reason().unwrap_or("error").to_string(),
-    };
-    let mut problem = problem_response(status, detail, None);
-    if let Some(allow) = response.headers().get(header::ALLOW) {
-        problem.headers_mut().insert(header::ALLOW, allow.clone());
-    }
-    problem
-}
-
-/// Counts and times every request by its route template.
-async fn track(State(state): State<AppState>, request: Request<Body>, next: Next) -> Response {
-    let route = request
-        .extensions()
-        .get::<MatchedPath>()
-        .map_or("unmatched", |p| static_route(p.as_str()));
-    let method = static_method(request.method());
-    let started = Instant::now();
-    let response = next.run(request).await;
-    state.metrics.record_request(
-        method,
-        route,
-        response.status().as_u16(),
-        started.elapsed().as_secs_f64(),
-    );
-    response
-}
-
-/// Every route template, as metrics label it.
-pub const ROUTES: [&str; 16] = [
-    "/v1/users/{user_id}/decisions",
-    "/v1/decisions/batch",
-    "/v1/users/{user_id}/feedback",
-    "/v1/users/{user_id}/demonstrations",
-    "/v1/users/{user_id}/model",
-    "/v1/users/{user_id}/model/versions",
-    "/v1/users/{user_id}",
-    "/v1/users",
-    "/v1/population/model",
-    "/v1/evaluation",
-    "/v1/tokens",
-    "/v1/tokens/{id}",
-    "/healthz",
-    "/readyz",
-    "/metrics",
-    "/openapi.json",
-];
-
-fn static_route(template: &str) -> &'static str {
-    ROUTES
-        .iter()
-        .find(|r| **r == template)
-        .copied()
-        .unwrap_or("other")
-}
-
-fn static_method(method: &Method) -> &'static str {
-    match *method {
-        Method::GET => "GET",
-        Method::POST => "POST",
-        Method::DELETE => "DELETE",
-        Method::HEAD => "HEAD",
-        Method::OPTIONS => "OPTIONS",
-        Method::PUT => "PUT",
-        Method::PATCH => "PATCH",
-        _ => "other",
-    }
+/// The router adds the `Allow` header.
+async fn method_not_allowed() -> Response {
+    problem_response(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "this method is not allowed on this route".into(),
+        None,
+    )
 }

@@ -39,7 +39,8 @@ pub struct Decision {
     /// Self-contained, authenticated id; post it back with the user's feedback.
     pub decision_id: String,
     /// The user.
-    pub user_id: String,
+    #[schema(value_type = String)]
+    pub user_id: UserId,
     /// The chosen arm.
     pub action: Action,
     /// The policy's outputs; null when no model exists.
@@ -152,7 +153,7 @@ impl Decider {
         };
         Ok(Decision {
             decision_id: self.key.issue(user, &claims),
-            user_id: user.to_string(),
+            user_id: user.clone(),
             action,
             scores: scores.map(|s| ScoresBody {
                 lane_change: s.lane_change,

@@ -1,0 +1,133 @@
+//! What every routed request passes through before its handler, in one middleware: load
+//! shedding, authentication and authorisation, the request timeout, metrics and a debug log
+//! line.
+//!
+//! One `route_layer` instead of a stack of tower layers: axum boxes and clones every layer
+//! once per route and per request, and on the decision path (a few microseconds of work)
+//! that stack cost more than the handler. Profiled with `perf` under
+//! `benches/load/perf.sh decisions`.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{Method, StatusCode};
+use axum::middleware::Next;
+use axum::response::Response;
+use tokio::sync::Semaphore;
+
+use super::auth;
+use super::error::problem_response;
+use crate::app::AppState;
+
+/// The state of [`guard`]: the services, and the limits of the HTTP edge.
+#[derive(Clone)]
+pub struct Edge {
+    app: AppState,
+    limits: Arc<Limits>,
+}
+
+struct Limits {
+    /// One permit per request in progress; none left means shed.
+    permits: Semaphore,
+    request_timeout: Duration,
+}
+
+impl Edge {
+    /// At most `max_concurrent` requests at once, each for at most `request_timeout`.
+    pub fn new(app: AppState, max_concurrent: usize, request_timeout: Duration) -> Self {
+        Self {
+            app,
+            limits: Arc::new(Limits {
+                permits: Semaphore::new(max_concurrent.clamp(1, Semaphore::MAX_PERMITS)),
+                request_timeout,
+            }),
+        }
+    }
+}
+
+/// Sheds the request at once with `503` when the service is at capacity, else authenticates
+/// and authorises it, runs the handler under the timeout, and counts and times the answer
+/// by its route template.
+pub async fn guard(State(edge): State<Edge>, request: Request, next: Next) -> Response {
+    let started = Instant::now();
+    let route = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or("other", |p| static_route(p.as_str()));
+    let method = static_method(request.method());
+    let response = match edge.limits.permits.try_acquire() {
+        Err(_) => problem_response(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the service is at capacity; retry shortly".into(),
+            None,
+        ),
+        Ok(_permit) => match auth::admit(&edge.app, route, request).await {
+            Err(refused) => refused,
+            Ok(request) => {
+                match tokio::time::timeout(edge.limits.request_timeout, next.run(request)).await {
+                    Ok(response) => response,
+                    Err(_) => problem_response(
+                        StatusCode::SERVICE_UNAVAILABLE,
+                        "the request took too long; retry shortly".into(),
+                        None,
+                    ),
+                }
+            }
+        },
+    };
+    let status = response.status().as_u16();
+    let elapsed = started.elapsed();
+    edge.app
+        .metrics
+        .record_request(method, route, status, elapsed.as_secs_f64());
+    tracing::debug!(
+        method,
+        route,
+        status,
+        micros = elapsed.as_micros() as u64,
+        "request"
+    );
+    response
+}
+
+/// Every route template, as metrics label it.
+pub const ROUTES: [&str; 16] = [
+    "/v1/users/{user_id}/decisions",
+    "/v1/decisions/batch",
+    "/v1/users/{user_id}/feedback",
+    "/v1/users/{user_id}/demonstrations",
+    "/v1/users/{user_id}/model",
+    "/v1/users/{user_id}/model/versions",
+    "/v1/users/{user_id}",
+    "/v1/users",
+    "/v1/population/model",
+    "/v1/evaluation",
+    "/v1/tokens",
+    "/v1/tokens/{id}",
+    "/healthz",
+    "/readyz",
+    "/metrics",
+    "/openapi.json",
+];
+
+fn static_route(template: &str) -> &'static str {
+    ROUTES
+        .iter()
+        .find(|r| **r == template)
+        .copied()
+        .unwrap_or("other")
+}
+
+fn static_method(method: &Method) -> &'static str {
+    match *method {
+        Method::GET => "GET",
+        Method::POST => "POST",
+        Method::DELETE => "DELETE",
+        Method::HEAD => "HEAD",
+        Method::OPTIONS => "OPTIONS",
+        Method::PUT => "PUT",
+        Method::PATCH => "PATCH",
+        _ => "other",
+    }
+}
