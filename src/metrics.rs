@@ -1,6 +1,7 @@
-//! Prometheus metrics: requests and latencies by route and status (requests shed at the
-//! concurrency limit are answered before routing and are not counted here), decisions by policy source, retrains
-//! by verdict, trainings running, write batch sizes, and the retrain queue (read at scrape).
+//! Prometheus metrics: requests and latencies by method, route and status (shed requests
+//! included; unknown routes and methods are not counted), decisions by policy source,
+//! retrains by verdict, trainings running, write batch sizes, and the retrain queue (read at
+//! scrape).
 
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
@@ -16,12 +17,6 @@ use crate::worker::Step;
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct RequestLabels {
     method: &'static str,
-    route: &'static str,
-    status: u16,
-}
-
-#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
-struct RouteLabels {
     route: &'static str,
     status: u16,
 }
@@ -44,8 +39,9 @@ fn latency_histogram() -> Histogram {
 /// Every metric the service exports.
 pub struct Metrics {
     registry: Registry,
-    requests: Family<RequestLabels, Counter>,
-    latency: Family<RouteLabels, Histogram, fn() -> Histogram>,
+    /// Latency by method, route and status; its `_count` counts the requests, so one lookup
+    /// and one lock per request serve both.
+    latency: Family<RequestLabels, Histogram, fn() -> Histogram>,
     decisions: Family<SourceLabels, Counter>,
     retrains: Family<OutcomeLabels, Counter>,
     /// Trainings running now.
@@ -58,8 +54,7 @@ pub struct Metrics {
 impl Default for Metrics {
     fn default() -> Self {
         let mut registry = Registry::with_prefix("tactician");
-        let requests = Family::<RequestLabels, Counter>::default();
-        let latency = Family::<RouteLabels, Histogram, fn() -> Histogram>::new_with_constructor(
+        let latency = Family::<RequestLabels, Histogram, fn() -> Histogram>::new_with_constructor(
             latency_histogram,
         );
         let decisions = Family::<SourceLabels, Counter>::default();
@@ -67,10 +62,9 @@ impl Default for Metrics {
         let trainings_running = Gauge::default();
         let retrain_queue = Gauge::default();
         let write_batch = Histogram::new(exponential_buckets(1.0, 2.0, 11));
-        registry.register("http_requests", "HTTP requests answered", requests.clone());
         registry.register(
             "http_request_duration_seconds",
-            "HTTP request latency",
+            "HTTP request latency; _count is the number of requests answered",
             latency.clone(),
         );
         registry.register(
@@ -96,7 +90,6 @@ impl Default for Metrics {
         );
         Self {
             registry,
-            requests,
             latency,
             decisions,
             retrains,
@@ -116,15 +109,12 @@ impl Metrics {
         status: u16,
         seconds: f64,
     ) {
-        self.requests
+        self.latency
             .get_or_create(&RequestLabels {
                 method,
                 route,
                 status,
             })
-            .inc();
-        self.latency
-            .get_or_create(&RouteLabels { route, status })
             .observe(seconds);
     }
 

@@ -7,6 +7,7 @@
 //! late load cannot resurrect an erased user's model either.
 
 use std::collections::{HashMap, HashSet};
+use std::hash::{BuildHasher, RandomState};
 use std::sync::RwLock;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -29,14 +30,33 @@ pub enum Lookup {
     Unknown,
 }
 
+/// Shards of the personal models: the two request threads of a small machine would
+/// otherwise take turns on one lock's cache line for every decision.
+const SHARDS: usize = 32;
+
+type Shard = RwLock<HashMap<UserId, ServedPolicy>>;
+
 /// The served models.
-#[derive(Default)]
 pub struct PolicyCache {
-    users: RwLock<HashMap<UserId, ServedPolicy>>,
+    shards: Box<[Shard]>,
+    picker: RandomState,
     population: RwLock<Option<ServedPolicy>>,
     tombstones: RwLock<HashSet<UserId>>,
     warm: AtomicBool,
     generation: AtomicU64,
+}
+
+impl Default for PolicyCache {
+    fn default() -> Self {
+        Self {
+            shards: (0..SHARDS).map(|_| Shard::default()).collect(),
+            picker: RandomState::new(),
+            population: RwLock::default(),
+            tombstones: RwLock::default(),
+            warm: AtomicBool::new(false),
+            generation: AtomicU64::new(0),
+        }
+    }
 }
 
 fn newer(current: Option<&ServedPolicy>, candidate: &ServedPolicy) -> bool {
@@ -46,7 +66,7 @@ fn newer(current: Option<&ServedPolicy>, candidate: &ServedPolicy) -> bool {
 impl PolicyCache {
     /// The user's personal model as far as memory knows.
     pub fn personal(&self, user: &str) -> Lookup {
-        let users = self.users.read().unwrap_or_else(|p| p.into_inner());
+        let users = self.shard(user).read().unwrap_or_else(|p| p.into_inner());
         match users.get(user) {
             Some(p) => Lookup::Hit(*p),
             None if self.warm.load(Ordering::Acquire) => Lookup::Absent,
@@ -69,7 +89,10 @@ impl PolicyCache {
         if tombstoned {
             return;
         }
-        let mut users = self.users.write().unwrap_or_else(|p| p.into_inner());
+        let mut users = self
+            .shard(user.as_str())
+            .write()
+            .unwrap_or_else(|p| p.into_inner());
         if newer(users.get(user), &policy) {
             users.insert(user.clone(), policy);
         }
@@ -99,7 +122,15 @@ impl PolicyCache {
 
     /// Personal models in memory.
     pub fn len(&self) -> usize {
-        self.users.read().unwrap_or_else(|p| p.into_inner()).len()
+        self.shards
+            .iter()
+            .map(|s| s.read().unwrap_or_else(|p| p.into_inner()).len())
+            .sum()
+    }
+
+    fn shard(&self, user: &str) -> &Shard {
+        // The remainder is below SHARDS, so the cast back cannot truncate.
+        &self.shards[(self.picker.hash_one(user) % SHARDS as u64) as usize]
     }
 
     /// Whether no personal model is in memory.
@@ -131,7 +162,7 @@ impl ChangeSink for PolicyCache {
                         .unwrap_or_else(|p| p.into_inner())
                         .insert(user_id.clone());
                 }
-                self.users
+                self.shard(user_id.as_str())
                     .write()
                     .unwrap_or_else(|p| p.into_inner())
                     .remove(user_id);
