@@ -7,8 +7,8 @@ use serde_json::Value;
 
 use super::error::{ApiError, Problem};
 use super::extract::{RawJson, UserPath};
-use super::json;
 use super::parse::{self, Errors, Object};
+use super::{BATCH_BODY_LIMIT, json};
 use crate::app::AppState;
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
@@ -151,7 +151,10 @@ fn parse_decision(body: &Value) -> Result<(Context, bool), ApiError> {
         (status = 422, description = "Invalid fields; the pointer names the query", body = Problem, content_type = "application/problem+json"),
     )
 )]
-pub async fn batch(State(state): State<AppState>, body: RawJson) -> Result<Response, ApiError> {
+pub async fn batch(
+    State(state): State<AppState>,
+    body: RawJson<BATCH_BODY_LIMIT>,
+) -> Result<Response, ApiError> {
     let queries = match fast_parse_batch(&body.0) {
         Some(valid) => valid,
         None => parse_batch(&body.value()?)?,

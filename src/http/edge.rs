@@ -10,7 +10,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use axum::extract::{MatchedPath, Request, State};
+use axum::extract::{Request, State};
 use axum::http::{Method, StatusCode};
 use axum::middleware::Next;
 use axum::response::Response;
@@ -20,11 +20,13 @@ use super::auth;
 use super::error::problem_response;
 use crate::app::AppState;
 
-/// The state of [`guard`]: the services, and the limits of the HTTP edge.
+/// The state of [`guard`]: the services, the limits of the HTTP edge, and the route it
+/// guards (each route gets its own guard, so nothing has to look the template up).
 #[derive(Clone)]
 pub struct Edge {
     app: AppState,
     limits: Arc<Limits>,
+    route: &'static str,
 }
 
 struct Limits {
@@ -42,6 +44,15 @@ impl Edge {
                 permits: Semaphore::new(max_concurrent.clamp(1, Semaphore::MAX_PERMITS)),
                 request_timeout,
             }),
+            route: "",
+        }
+    }
+
+    /// The guard of the route `template`, sharing the limits with every other route.
+    pub fn at(&self, template: &'static str) -> Self {
+        Self {
+            route: template,
+            ..self.clone()
         }
     }
 }
@@ -51,10 +62,7 @@ impl Edge {
 /// by its route template.
 pub async fn guard(State(edge): State<Edge>, request: Request, next: Next) -> Response {
     let started = Instant::now();
-    let route = request
-        .extensions()
-        .get::<MatchedPath>()
-        .map_or("other", |p| static_route(p.as_str()));
+    let route = edge.route;
     let method = static_method(request.method());
     let response = match edge.limits.permits.try_acquire() {
         Err(_) => problem_response(
@@ -89,34 +97,6 @@ pub async fn guard(State(edge): State<Edge>, request: Request, next: Next) -> Re
         "request"
     );
     response
-}
-
-/// Every route template, as metrics label it.
-pub const ROUTES: [&str; 16] = [
-    "/v1/users/{user_id}/decisions",
-    "/v1/decisions/batch",
-    "/v1/users/{user_id}/feedback",
-    "/v1/users/{user_id}/demonstrations",
-    "/v1/users/{user_id}/model",
-    "/v1/users/{user_id}/model/versions",
-    "/v1/users/{user_id}",
-    "/v1/users",
-    "/v1/population/model",
-    "/v1/evaluation",
-    "/v1/tokens",
-    "/v1/tokens/{id}",
-    "/healthz",
-    "/readyz",
-    "/metrics",
-    "/openapi.json",
-];
-
-fn static_route(template: &str) -> &'static str {
-    ROUTES
-        .iter()
-        .find(|r| **r == template)
-        .copied()
-        .unwrap_or("other")
 }
 
 fn static_method(method: &Method) -> &'static str {

@@ -6,6 +6,9 @@ use axum::http::header;
 use axum::http::request::Parts;
 use serde_json::Value;
 
+use http_body_util::LengthLimitError;
+
+use super::BODY_LIMIT;
 use super::error::ApiError;
 use crate::domain::ids::UserId;
 
@@ -35,18 +38,20 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        RawJson::from_request(req, state)
+        RawJson::<BODY_LIMIT>::from_request(req, state)
             .await?
             .value()
             .map(JsonBody)
     }
 }
 
-/// A JSON body's bytes, with the content type and size checked as for [`JsonBody`]; for
-/// handlers that first try a typed parse of the common, valid case.
-pub struct RawJson(pub Bytes);
+/// A JSON body's bytes, at most `LIMIT` of them, with the content type checked as for
+/// [`JsonBody`]; for handlers that first try a typed parse of the common, valid case. The
+/// limit is a type parameter rather than a router layer so that no layer is paid for per
+/// request.
+pub struct RawJson<const LIMIT: usize = BODY_LIMIT>(pub Bytes);
 
-impl RawJson {
+impl<const LIMIT: usize> RawJson<LIMIT> {
     /// The body as a [`Value`]; `400` when it does not parse.
     pub fn value(&self) -> Result<Value, ApiError> {
         serde_json::from_slice(&self.0)
@@ -54,10 +59,10 @@ impl RawJson {
     }
 }
 
-impl<S: Send + Sync> FromRequest<S> for RawJson {
+impl<S: Send + Sync, const LIMIT: usize> FromRequest<S> for RawJson<LIMIT> {
     type Rejection = ApiError;
 
-    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+    async fn from_request(req: Request, _: &S) -> Result<Self, ApiError> {
         let content_type = req
             .headers()
             .get(header::CONTENT_TYPE)
@@ -68,17 +73,23 @@ impl<S: Send + Sync> FromRequest<S> for RawJson {
                 "Content-Type must be application/json, got {content_type:?}"
             )));
         }
-        Bytes::from_request(req, state)
+        let declared = req
+            .headers()
+            .get(header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<u64>().ok());
+        if declared.is_some_and(|n| n > LIMIT as u64) {
+            return Err(ApiError::TooLarge);
+        }
+        axum::body::to_bytes(req.into_body(), LIMIT)
             .await
             .map(RawJson)
-            .map_err(|rejection| {
-                if rejection.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+            .map_err(|e| {
+                let e = e.into_inner();
+                if e.is::<LengthLimitError>() {
                     ApiError::TooLarge
                 } else {
-                    ApiError::Malformed(format!(
-                        "the request body could not be read: {}",
-                        rejection.body_text()
-                    ))
+                    ApiError::Malformed(format!("the request body could not be read: {e}"))
                 }
             })
     }

@@ -22,16 +22,15 @@ pub mod users;
 use std::time::Duration;
 
 use axum::Router;
-use axum::extract::{DefaultBodyLimit, Request};
+use axum::extract::Request;
 use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware;
 use axum::response::Response;
-use axum::routing::{delete, get, post};
+use axum::routing::{MethodRouter, delete, get, post};
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use utoipa::OpenApi;
 
 use crate::app::AppState;
-pub use edge::ROUTES;
 use error::problem_response;
 
 /// Body limit of every route but the batch route.
@@ -150,45 +149,56 @@ pub struct EdgeSettings {
     pub cors_allowed_origins: Vec<String>,
 }
 
-/// Every route with its middleware: [`edge::guard`] on every route (load shedding, auth,
-/// timeout, metrics), problem+json for unknown routes and methods, body limits, and CORS
-/// when origins are configured.
+/// Every route: its template and its handlers.
+fn routes() -> [(&'static str, MethodRouter<AppState>); 16] {
+    [
+        ("/v1/users/{user_id}/decisions", post(decisions::decide)),
+        ("/v1/decisions/batch", post(decisions::batch)),
+        (
+            "/v1/users/{user_id}/feedback",
+            post(feedback::post_feedback),
+        ),
+        (
+            "/v1/users/{user_id}/demonstrations",
+            post(feedback::post_demonstration),
+        ),
+        ("/v1/users/{user_id}/model", get(models::user_model)),
+        ("/v1/users/{user_id}/model/versions", get(models::versions)),
+        ("/v1/users/{user_id}", delete(users::erase)),
+        ("/v1/users", get(models::users)),
+        ("/v1/population/model", get(models::population)),
+        ("/v1/evaluation", get(evaluation::evaluation)),
+        ("/healthz", get(ops::healthz)),
+        ("/readyz", get(ops::readyz)),
+        ("/metrics", get(ops::metrics)),
+        ("/openapi.json", get(ops::openapi)),
+        ("/v1/tokens", post(tokens::create).get(tokens::list)),
+        ("/v1/tokens/{id}", delete(tokens::revoke)),
+    ]
+}
+
+/// Every route template, as metrics label it.
+pub fn route_templates() -> Vec<&'static str> {
+    routes().into_iter().map(|(template, _)| template).collect()
+}
+
+/// Every route behind its own [`edge::guard`] (load shedding, auth, timeout, metrics),
+/// problem+json for unknown routes and methods, and CORS when origins are configured. Body
+/// limits are the [`extract::RawJson`] type's.
 pub fn router(state: AppState, settings: &EdgeSettings) -> Router {
-    let guard = edge::Edge::new(
+    let edge = edge::Edge::new(
         state.clone(),
         settings.max_concurrent_requests,
         settings.request_timeout,
     );
-    let api = Router::new()
-        .route("/v1/users/{user_id}/decisions", post(decisions::decide))
-        .route(
-            "/v1/decisions/batch",
-            post(decisions::batch).layer(DefaultBodyLimit::max(BATCH_BODY_LIMIT)),
-        )
-        .route(
-            "/v1/users/{user_id}/feedback",
-            post(feedback::post_feedback),
-        )
-        .route(
-            "/v1/users/{user_id}/demonstrations",
-            post(feedback::post_demonstration),
-        )
-        .route("/v1/users/{user_id}/model", get(models::user_model))
-        .route("/v1/users/{user_id}/model/versions", get(models::versions))
-        .route("/v1/users/{user_id}", delete(users::erase))
-        .route("/v1/users", get(models::users))
-        .route("/v1/population/model", get(models::population))
-        .route("/v1/evaluation", get(evaluation::evaluation))
-        .route("/healthz", get(ops::healthz))
-        .route("/readyz", get(ops::readyz))
-        .route("/metrics", get(ops::metrics))
-        .route("/openapi.json", get(ops::openapi))
-        .route("/v1/tokens", post(tokens::create).get(tokens::list))
-        .route("/v1/tokens/{id}", delete(tokens::revoke))
-        .route_layer(middleware::from_fn_with_state(guard, edge::guard))
+    let api = routes()
+        .into_iter()
+        .fold(Router::new(), |api, (template, methods)| {
+            let guard = middleware::from_fn_with_state(edge.at(template), edge::guard);
+            api.route(template, methods.route_layer(guard))
+        })
         .fallback(not_found)
-        .method_not_allowed_fallback(method_not_allowed)
-        .layer(DefaultBodyLimit::max(BODY_LIMIT));
+        .method_not_allowed_fallback(method_not_allowed);
     let api = match cors(&settings.cors_allowed_origins) {
         Some(cors) => api.layer(cors),
         None => api,

@@ -270,3 +270,51 @@ async fn malformed_wrong_type_oversized_and_misrouted_requests_get_their_status(
     }
     assert_eq!(app.get("/v1/users").await.1["users"], json!([]));
 }
+
+/// Sends `body` with chunked transfer encoding (no Content-Length, so the limit can only be
+/// found while reading) and returns the status line.
+fn post_chunked(app: &crate::helpers::TestApp, path: &str, body: &[u8]) -> String {
+    use std::io::{BufRead, BufReader, Write};
+    let mut stream = std::net::TcpStream::connect(app.address).unwrap();
+    write!(
+        stream,
+        "POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    for chunk in body.chunks(8 * 1024) {
+        // The server may answer and close before the last chunks; that is the point.
+        if write!(stream, "{:x}\r\n", chunk.len()).is_err()
+            || stream.write_all(chunk).is_err()
+            || stream.write_all(b"\r\n").is_err()
+        {
+            break;
+        }
+    }
+    let _ = stream.write_all(b"0\r\n\r\n");
+    let mut status = String::new();
+    BufReader::new(stream).read_line(&mut status).unwrap();
+    status
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn body_limits_hold_without_a_content_length_and_differ_per_route() {
+    let app = spawn_app().await;
+    let over_default = vec![b' '; 70 * 1024];
+    let status =
+        tokio::task::block_in_place(|| post_chunked(&app, "/v1/users/u/decisions", &over_default));
+    assert!(status.starts_with("HTTP/1.1 413"), "{status}");
+    // The batch route allows 1 MiB: the same body is read, and refused as malformed JSON.
+    let status =
+        tokio::task::block_in_place(|| post_chunked(&app, "/v1/decisions/batch", &over_default));
+    assert!(status.starts_with("HTTP/1.1 400"), "{status}");
+    let over_batch = vec![b' '; 1100 * 1024];
+    let status =
+        tokio::task::block_in_place(|| post_chunked(&app, "/v1/decisions/batch", &over_batch));
+    assert!(status.starts_with("HTTP/1.1 413"), "{status}");
+    assert!(
+        app.get("/v1/users").await.1["users"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+}

@@ -37,7 +37,7 @@ async fn the_server_serves_the_committed_document_and_routes_every_operation() {
     assert_eq!(paths.len(), 16, "{:?}", paths.keys().collect::<Vec<_>>());
     for path in paths.keys() {
         assert!(
-            tactician::http::ROUTES.contains(&path.as_str()),
+            tactician::http::route_templates().contains(&path.as_str()),
             "{path} has no metrics label"
         );
     }
