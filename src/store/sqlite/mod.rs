@@ -199,11 +199,22 @@ impl Store for SqliteStore {
     ) -> Result<Claim, StoreError> {
         // The busy list is at most the number of training threads long.
         let busy_json = rows::to_json(&busy.iter().map(UserId::as_str).collect::<Vec<_>>());
+        // The earliest due mark is among three kinds of candidates (see migration 0003):
+        // the smallest last_ms and the smallest first_ms of marks without a retry time, and
+        // every mark waiting for a retry. Each is an index seek, not a scan of every mark.
         let row = sqlx::query(
-            "SELECT m.user_id, u.incarnation, m.last_seq, m.attempts,
+            "WITH busy(user_id) AS (SELECT value FROM json_each(?3)),
+             candidates(user_id) AS (
+                 SELECT user_id FROM (SELECT user_id FROM retrain_marks
+                     WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY last_ms LIMIT 1)
+                 UNION
+                 SELECT user_id FROM (SELECT user_id FROM retrain_marks
+                     WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY first_ms LIMIT 1)
+                 UNION
+                 SELECT user_id FROM retrain_marks WHERE retry_at_ms > 0 AND user_id NOT IN busy)
+             SELECT m.user_id, u.incarnation, m.last_seq, m.attempts,
                     MAX(MIN(m.last_ms + ?1, m.first_ms + ?2), m.retry_at_ms) AS due
-             FROM retrain_marks m JOIN users u USING (user_id)
-             WHERE m.user_id NOT IN (SELECT value FROM json_each(?3))
+             FROM candidates c JOIN retrain_marks m USING (user_id) JOIN users u USING (user_id)
              ORDER BY due, m.user_id LIMIT 1",
         )
         .bind(timing.debounce_ms)
@@ -638,5 +649,111 @@ impl Store for SqliteStore {
             out.latest = Some(v);
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::action::{Action, Reward};
+    use crate::domain::context::Context;
+    use crate::domain::ids::EventId;
+    use crate::domain::timestamp::Timestamp;
+
+    struct Ignore;
+    impl ChangeSink for Ignore {
+        fn apply(&self, _: &crate::store::Change) {}
+    }
+
+    fn event(user: &str, id: &str, received_ms: i64) -> NewFeedback {
+        NewFeedback {
+            user_id: UserId::parse(user).unwrap(),
+            event_id: EventId::parse(id).unwrap(),
+            decision_id: None,
+            context: Context::new([50.0, 30.0, 90.0]).unwrap(),
+            action: Action::LaneKeep,
+            reward: Reward::Agree,
+            propensity: 1.0,
+            policy_source: None,
+            model_version: None,
+            occurred_at: Timestamp::from_unix_ms(received_ms),
+            received_at: Timestamp::from_unix_ms(received_ms),
+            fingerprint: [id.len() as u8; 32],
+        }
+    }
+
+    fn claimed(claim: Claim) -> String {
+        match claim {
+            Claim::Job(job) => job.user_id.to_string(),
+            Claim::Idle(due) => format!("idle {due:?}"),
+        }
+    }
+
+    /// The claim looks at three kinds of candidates instead of every mark; check it still
+    /// finds the earliest due mark whichever rule makes it due, and honours retry times.
+    #[tokio::test]
+    async fn the_claim_finds_the_earliest_due_mark_by_either_rule_and_honours_retries() {
+        let dir = tempfile::tempdir().unwrap();
+        let settings = SqliteSettings {
+            url: format!("sqlite://{}", dir.path().join("t.db").display()),
+            max_batch: 64,
+            readers: 2,
+        };
+        let (store, _writer) = SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
+            .await
+            .unwrap();
+        let timing = RetrainTiming {
+            debounce_ms: 1_000,
+            max_delay_ms: 5_000,
+        };
+        // "steady" has posted since t=0 (due at first + 5 000 = 5 000 even though it keeps
+        // posting); "quiet" posted once at t=4 500 (due at 5 500); "late" at t=4 800.
+        for t in (0..=4_900).step_by(700) {
+            store
+                .append_feedback(event("steady", &format!("e{t}"), t))
+                .await
+                .unwrap();
+        }
+        store
+            .append_feedback(event("quiet", "q", 4_500))
+            .await
+            .unwrap();
+        store
+            .append_feedback(event("late", "l", 4_800))
+            .await
+            .unwrap();
+        assert_eq!(
+            claimed(store.claim_due(4_999, &timing, &[]).await.unwrap()),
+            "idle Some(5000)"
+        );
+        let job = match store.claim_due(5_000, &timing, &[]).await.unwrap() {
+            Claim::Job(job) => job,
+            other => panic!("expected a job, got {other:?}"),
+        };
+        assert_eq!(job.user_id.as_str(), "steady");
+        // Busy users are skipped: next by the debounce rule.
+        let busy = [job.user_id.clone()];
+        assert_eq!(
+            claimed(store.claim_due(5_500, &timing, &busy).await.unwrap()),
+            "quiet"
+        );
+        // A failed user waits for its retry time, then is due again.
+        store.record_failure(&job, "boom", 9_000).await.unwrap();
+        assert_eq!(
+            claimed(store.claim_due(5_500, &timing, &[]).await.unwrap()),
+            "quiet"
+        );
+        let both = [
+            UserId::parse("quiet").unwrap(),
+            UserId::parse("late").unwrap(),
+        ];
+        assert_eq!(
+            claimed(store.claim_due(6_000, &timing, &both).await.unwrap()),
+            "idle Some(9000)"
+        );
+        assert_eq!(
+            claimed(store.claim_due(9_000, &timing, &both).await.unwrap()),
+            "steady"
+        );
     }
 }
