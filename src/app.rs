@@ -179,7 +179,7 @@ pub async fn run(
         Arc::clone(&store),
         worker_settings,
         Arc::clone(&metrics),
-    ));
+    )?);
     if args.role != crate::config::Role::Api {
         worker.spawn(&tracker, &shutdown);
     }

@@ -2,11 +2,15 @@
 //!
 //! The loop registers for a wake-up before looking for work, so a notification sent while
 //! it looks is not lost; it then sleeps until the next mark falls due, a notification, or
-//! shutdown. Each of the `training_threads` loops trains on a blocking thread, so at most
-//! that many trainings run at once and request threads never do CPU-heavy work.
+//! shutdown. Each of the `training_threads` loops trains on one of as many dedicated,
+//! lower-priority threads ([`pool`]), so at most that many trainings run at once and request
+//! threads never do CPU-heavy work.
 
+mod pool;
 mod population;
 mod retrain;
+
+pub use pool::{TRAINING_NICE, TrainingFailed, TrainingPool};
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -89,6 +93,8 @@ pub struct Worker {
     /// Users being trained now; claimed under this lock so two loops never take one user.
     busy: tokio::sync::Mutex<Vec<UserId>>,
     population: Mutex<population::PopulationState>,
+    /// Where trainings run, below the request threads' priority.
+    pool: TrainingPool,
 }
 
 /// A user's training seed: the base seed mixed with a stable hash of the user id.
@@ -100,16 +106,22 @@ pub fn user_seed(base: u64, user: &UserId) -> u64 {
 }
 
 impl Worker {
-    /// A worker over `store`.
-    pub fn new(store: Arc<dyn Store>, settings: WorkerSettings, metrics: Arc<Metrics>) -> Self {
-        Self {
+    /// A worker over `store`, with its training threads started (idle until a loop runs).
+    pub fn new(
+        store: Arc<dyn Store>,
+        settings: WorkerSettings,
+        metrics: Arc<Metrics>,
+    ) -> std::io::Result<Self> {
+        let pool = TrainingPool::new(settings.training_threads)?;
+        Ok(Self {
             store,
             settings,
             metrics,
             notify: Arc::new(Notify::new()),
             busy: tokio::sync::Mutex::new(Vec::new()),
             population: Mutex::new(population::PopulationState::default()),
-        }
+            pool,
+        })
     }
 
     /// Does one unit of work: the most overdue user, else the population model if due.

@@ -127,13 +127,15 @@ impl Worker {
         let pooled = self.store.pooled_feedback(&inputs).await?;
         let settings = self.settings.clone();
         self.metrics.trainings_running.inc();
-        let trained = tokio::task::spawn_blocking(move || {
-            let events = sample_events(pooled, settings.population_max_events, settings.seed);
-            let (training, validation) = split_feedback(&events, settings.validation_fraction);
-            let result = train(&training, &validation, &settings.hyperparams, settings.seed);
-            (events.len(), judge_candidate(result, &settings.gate))
-        })
-        .await;
+        let trained = self
+            .pool
+            .run(move || {
+                let events = sample_events(pooled, settings.population_max_events, settings.seed);
+                let (training, validation) = split_feedback(&events, settings.validation_fraction);
+                let result = train(&training, &validation, &settings.hyperparams, settings.seed);
+                (events.len(), judge_candidate(result, &settings.gate))
+            })
+            .await;
         self.metrics.trainings_running.dec();
         {
             let mut state = self.population.lock().unwrap_or_else(|p| p.into_inner());

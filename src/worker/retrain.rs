@@ -1,6 +1,6 @@
 //! One user's retrain: claim, load, gate and train off the async threads, record.
 
-use super::{Step, Worker, user_seed};
+use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
 use crate::learn::consistency::consistency;
@@ -44,24 +44,26 @@ impl Worker {
         let seed = user_seed(settings.seed, &job.user_id);
         let started = std::time::Instant::now();
         self.metrics.trainings_running.inc();
-        let outcome = tokio::task::spawn_blocking(move || {
-            let feedback: Vec<Feedback> = data.iter().map(|(_, f)| *f).collect();
-            let counts = consistency(&feedback);
-            let outcome = evaluate(feedback.len() as u64, counts, &settings.gate, || {
-                let (training, validation) = split_feedback(&data, settings.validation_fraction);
-                train(&training, &validation, &settings.hyperparams, seed)
-            });
-            (feedback.len(), counts, outcome)
-        })
-        .await;
+        let outcome = self
+            .pool
+            .run(move || {
+                let feedback: Vec<Feedback> = data.iter().map(|(_, f)| *f).collect();
+                let counts = consistency(&feedback);
+                let outcome = evaluate(feedback.len() as u64, counts, &settings.gate, || {
+                    let (training, validation) =
+                        split_feedback(&data, settings.validation_fraction);
+                    train(&training, &validation, &settings.hyperparams, seed)
+                });
+                (feedback.len(), counts, outcome)
+            })
+            .await;
         self.metrics.trainings_running.dec();
         let (events, counts, outcome) = match outcome {
             Ok(done) => done,
-            Err(e) => {
-                let error = if e.is_panic() {
-                    "training panicked"
-                } else {
-                    "training was cancelled"
+            Err(failed) => {
+                let error = match failed {
+                    TrainingFailed::Panicked => "training panicked",
+                    TrainingFailed::Cancelled => "training was cancelled",
                 };
                 tracing::error!(user_id = %job.user_id, error, "retrain failed");
                 let backoff = (1000i64 << job.attempts.clamp(0, 20)).min(MAX_BACKOFF_MS);

@@ -1,0 +1,122 @@
+//! The training threads: dedicated OS threads at a lower scheduling priority than the
+//! threads that answer requests.
+//!
+//! Training is CPU-bound and can wait; a decision cannot. On a small machine a retrain
+//! running flat out on one core would otherwise take that core's share from the decision
+//! path (measured by `benches/load/perf.sh mixed`). At nice +10 the scheduler gives training
+//! the CPU the request threads leave idle, and still all of it when they are idle.
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+
+use tokio::sync::oneshot;
+
+/// How much lower than the request threads the training threads run (Linux nice value).
+pub const TRAINING_NICE: i32 = 10;
+
+type Job = Box<dyn FnOnce() + Send>;
+
+/// Why a training produced no result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum TrainingFailed {
+    /// The training code panicked.
+    #[error("training panicked")]
+    Panicked,
+    /// The pool stopped before the job ran.
+    #[error("training was cancelled")]
+    Cancelled,
+}
+
+/// A fixed number of training threads taking jobs in order.
+pub struct TrainingPool {
+    jobs: mpsc::Sender<Job>,
+}
+
+impl TrainingPool {
+    /// Starts `threads` threads (at least one); they stop when the pool is dropped.
+    pub fn new(threads: usize) -> std::io::Result<Self> {
+        let (jobs, queue) = mpsc::channel::<Job>();
+        let queue = Arc::new(Mutex::new(queue));
+        for i in 0..threads.max(1) {
+            let queue = Arc::clone(&queue);
+            std::thread::Builder::new()
+                .name(format!("tactician-train-{i}"))
+                .spawn(move || {
+                    lower_priority();
+                    loop {
+                        // The lock is held only while waiting for the next job.
+                        let next = queue.lock().unwrap_or_else(|p| p.into_inner()).recv();
+                        match next {
+                            Ok(job) => job(),
+                            Err(_) => return,
+                        }
+                    }
+                })?;
+        }
+        Ok(Self { jobs })
+    }
+
+    /// Runs `work` on a training thread and waits for its result.
+    pub async fn run<T: Send + 'static>(
+        &self,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, TrainingFailed> {
+        let (done, result) = oneshot::channel();
+        let job: Job = Box::new(move || {
+            let outcome =
+                catch_unwind(AssertUnwindSafe(work)).map_err(|_| TrainingFailed::Panicked);
+            let _ = done.send(outcome);
+        });
+        self.jobs.send(job).map_err(|_| TrainingFailed::Cancelled)?;
+        result.await.unwrap_or(Err(TrainingFailed::Cancelled))
+    }
+}
+
+/// Renices the calling thread (on Linux the nice value is per thread). Failing to is not
+/// an error worth stopping for: training then merely competes at the normal priority.
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    if let Err(e) =
+        rustix::process::setpriority_process(Some(rustix::thread::gettid()), TRAINING_NICE)
+    {
+        tracing::warn!(error = %e, "cannot lower the training thread's priority");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn jobs_return_their_results_and_a_panic_is_reported_not_propagated() {
+        let pool = TrainingPool::new(2).unwrap();
+        assert_eq!(pool.run(|| 6 * 7).await, Ok(42));
+        let panicked = pool.run(|| -> u32 { panic!("bad training") }).await;
+        assert_eq!(panicked, Err(TrainingFailed::Panicked));
+        // The thread that caught the panic still takes jobs.
+        let results: Vec<_> = run_in_order(&pool).await;
+        assert_eq!(results, vec![Ok(0), Ok(1), Ok(2), Ok(3)]);
+    }
+
+    async fn run_in_order(pool: &TrainingPool) -> Vec<Result<i32, TrainingFailed>> {
+        let mut out = Vec::new();
+        for i in 0..4 {
+            out.push(pool.run(move || i).await);
+        }
+        out
+    }
+
+    #[cfg(target_os = "linux")]
+    #[tokio::test]
+    async fn training_threads_run_below_the_caller_priority() {
+        let pool = TrainingPool::new(1).unwrap();
+        let mine = rustix::process::getpriority_process(Some(rustix::thread::gettid())).unwrap();
+        let theirs = pool
+            .run(|| rustix::process::getpriority_process(Some(rustix::thread::gettid())))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(theirs, (mine + TRAINING_NICE).min(19));
+    }
+}
