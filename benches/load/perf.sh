@@ -40,6 +40,9 @@ ensure_fixture() {
         "$load_root/target/release/examples/fixture" "$fixture" "$USERS" 36
     fi
     cp "$fixture" "$work/subject.db"
+    # A fixture written before the newest migration is brought up to date here, so start-up
+    # figures measure start-up, not a one-off migration.
+    "$bin" migrate --database-url "sqlite://$work/subject.db" > /dev/null
 }
 
 start_ceiling() {
