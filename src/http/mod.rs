@@ -1,7 +1,9 @@
 //! The HTTP layer: routes, middleware and the OpenAPI document.
 //!
+//! - [`edge`]: the one middleware in front of every route (shedding, auth, timeout, metrics).
+//! - [`auth`]: who is calling and whether they may.
 //! - [`error`]: the one error type and problem+json.
-//! - [`extract`]: our JSON body, path and query extractors.
+//! - [`extract`]: our JSON body, path and query extractors; [`json`]: sized JSON answers.
 //! - [`parse`]: request JSON → domain values, with a pointer for every bad field.
 //! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`ops`]: handlers.
 
