@@ -42,7 +42,8 @@ pub struct Metrics {
     /// Latency by method, route and status; its `_count` counts the requests, so one lookup
     /// and one lock per request serve both.
     latency: Family<RequestLabels, Histogram, fn() -> Histogram>,
-    decisions: Family<SourceLabels, Counter>,
+    /// One counter per policy source, resolved once: a decision bumps an atomic, no lookup.
+    decisions: [Counter; 3],
     retrains: Family<OutcomeLabels, Counter>,
     /// Trainings running now.
     pub trainings_running: Gauge,
@@ -72,6 +73,18 @@ impl Default for Metrics {
             "Decisions served, by policy source",
             decisions.clone(),
         );
+        let decisions = [
+            PolicySource::Personal,
+            PolicySource::Population,
+            PolicySource::Default,
+        ]
+        .map(|source| {
+            decisions
+                .get_or_create(&SourceLabels {
+                    source: source.as_str(),
+                })
+                .clone()
+        });
         registry.register("retrains", "Retrain steps, by outcome", retrains.clone());
         registry.register(
             "trainings_running",
@@ -126,11 +139,7 @@ impl Metrics {
     /// Counts `n` decisions from one source (a batch counts once per source).
     pub fn record_decisions(&self, source: PolicySource, n: u64) {
         if n > 0 {
-            self.decisions
-                .get_or_create(&SourceLabels {
-                    source: source.as_str(),
-                })
-                .inc_by(n);
+            self.decisions[source as usize].inc_by(n);
         }
     }
 

@@ -68,3 +68,41 @@ async fn the_batch_answers_in_order_and_one_bad_query_rejects_it_whole() {
         .await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{p}");
 }
+
+#[tokio::test]
+async fn decisions_and_requests_are_counted_by_source_route_and_status() {
+    let app = spawn_app().await;
+    for user in ["a", "b"] {
+        app.decide(user, ctx(50.0, 30.0, 90.0), false).await;
+    }
+    let queries: Vec<_> = ["a", "b", "c"]
+        .iter()
+        .map(|u| json!({"user_id": u, "context": ctx(50.0, 30.0, 90.0)}))
+        .collect();
+    let (status, _) = app
+        .post("/v1/decisions/batch", &json!({ "queries": queries }))
+        .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = app.post("/v1/users/a/decisions", &json!({})).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    let by = |labels: &'static str| app.metric_with("tactician_decisions_total", labels);
+    assert_eq!(by(r#"source="default""#).await, 5.0);
+    assert_eq!(by(r#"source="personal""#).await, 0.0);
+    let requests = |labels: &'static str| {
+        app.metric_with("tactician_http_request_duration_seconds_count", labels)
+    };
+    let decisions = r#"route="/v1/users/{user_id}/decisions""#;
+    assert_eq!(requests(decisions).await, 3.0);
+    assert_eq!(
+        app.metric_with(
+            "tactician_http_request_duration_seconds_count",
+            r#"status="422""#
+        )
+        .await,
+        1.0
+    );
+    assert_eq!(
+        requests(r#"route="/v1/decisions/batch",status="200""#).await,
+        1.0
+    );
+}
