@@ -194,6 +194,12 @@ impl ServeArgs {
             validation_fraction: self.validation_fraction,
             seed: self.training_seed,
             training_threads: self.training_threads.max(1),
+            // Only where training shares the machine's CPUs with request threads.
+            training_nice: if self.role == Role::All {
+                crate::worker::TRAINING_NICE
+            } else {
+                0
+            },
             population_interval_ms: (self.population_interval_secs * 1000) as i64,
             population_max_events: self.population_max_events.max(1),
             poll_interval: Duration::from_secs(1),

@@ -41,6 +41,9 @@ pub struct WorkerSettings {
     pub seed: u64,
     /// Concurrent trainings.
     pub training_threads: usize,
+    /// How much lower than the request threads the training threads run: [`TRAINING_NICE`]
+    /// when one process serves requests too, 0 in a worker-only process.
+    pub training_nice: i32,
     /// Shortest time between population retrains, ms.
     pub population_interval_ms: i64,
     /// Most events in the population model's sample.
@@ -112,7 +115,7 @@ impl Worker {
         settings: WorkerSettings,
         metrics: Arc<Metrics>,
     ) -> std::io::Result<Self> {
-        let pool = TrainingPool::new(settings.training_threads)?;
+        let pool = TrainingPool::new(settings.training_threads, settings.training_nice)?;
         Ok(Self {
             store,
             settings,

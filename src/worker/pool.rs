@@ -12,7 +12,10 @@ use std::sync::{Arc, Mutex};
 
 use tokio::sync::oneshot;
 
-/// How much lower than the request threads the training threads run (Linux nice value).
+/// How much lower than the request threads the training threads run (Linux nice value) in a
+/// process that serves requests too. A worker-only process keeps the normal priority: there
+/// training competes only with its own database work, and renicing cost it a fifth of its
+/// throughput (`perf.sh retrain`).
 pub const TRAINING_NICE: i32 = 10;
 
 type Job = Box<dyn FnOnce() + Send>;
@@ -34,8 +37,9 @@ pub struct TrainingPool {
 }
 
 impl TrainingPool {
-    /// Starts `threads` threads (at least one); they stop when the pool is dropped.
-    pub fn new(threads: usize) -> std::io::Result<Self> {
+    /// Starts `threads` threads (at least one) at `nice` below the caller's priority; they
+    /// stop when the pool is dropped.
+    pub fn new(threads: usize, nice: i32) -> std::io::Result<Self> {
         let (jobs, queue) = mpsc::channel::<Job>();
         let queue = Arc::new(Mutex::new(queue));
         for i in 0..threads.max(1) {
@@ -43,7 +47,9 @@ impl TrainingPool {
             std::thread::Builder::new()
                 .name(format!("tactician-train-{i}"))
                 .spawn(move || {
-                    lower_priority();
+                    if nice > 0 {
+                        lower_priority(nice);
+                    }
                     loop {
                         // The lock is held only while waiting for the next job.
                         let next = queue.lock().unwrap_or_else(|p| p.into_inner()).recv();
@@ -73,14 +79,19 @@ impl TrainingPool {
     }
 }
 
-/// Renices the calling thread (on Linux the nice value is per thread). Failing to is not
-/// an error worth stopping for: training then merely competes at the normal priority.
-fn lower_priority() {
+/// Renices the calling thread by `nice` from where it stands (on Linux the nice value is per
+/// thread). Failing to is not an error worth stopping for: training then merely competes at
+/// the normal priority.
+#[cfg_attr(not(target_os = "linux"), allow(unused_variables))]
+fn lower_priority(nice: i32) {
     #[cfg(target_os = "linux")]
-    if let Err(e) =
-        rustix::process::setpriority_process(Some(rustix::thread::gettid()), TRAINING_NICE)
     {
-        tracing::warn!(error = %e, "cannot lower the training thread's priority");
+        let me = Some(rustix::thread::gettid());
+        let lowered = rustix::process::getpriority_process(me)
+            .and_then(|now| rustix::process::setpriority_process(me, (now + nice).min(19)));
+        if let Err(e) = lowered {
+            tracing::warn!(error = %e, "cannot lower the training thread's priority");
+        }
     }
 }
 
@@ -90,7 +101,7 @@ mod tests {
 
     #[tokio::test]
     async fn jobs_return_their_results_and_a_panic_is_reported_not_propagated() {
-        let pool = TrainingPool::new(2).unwrap();
+        let pool = TrainingPool::new(2, 0).unwrap();
         assert_eq!(pool.run(|| 6 * 7).await, Ok(42));
         let panicked = pool.run(|| -> u32 { panic!("bad training") }).await;
         assert_eq!(panicked, Err(TrainingFailed::Panicked));
@@ -110,7 +121,7 @@ mod tests {
     #[cfg(target_os = "linux")]
     #[tokio::test]
     async fn training_threads_run_below_the_caller_priority() {
-        let pool = TrainingPool::new(1).unwrap();
+        let pool = TrainingPool::new(1, TRAINING_NICE).unwrap();
         let mine = rustix::process::getpriority_process(Some(rustix::thread::gettid())).unwrap();
         let theirs = pool
             .run(|| rustix::process::getpriority_process(Some(rustix::thread::gettid())))
