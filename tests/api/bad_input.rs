@@ -318,3 +318,13 @@ async fn body_limits_hold_without_a_content_length_and_differ_per_route() {
             .is_empty()
     );
 }
+
+#[tokio::test]
+async fn a_wrong_method_is_a_405_problem_that_names_the_allowed_ones() {
+    let app = spawn_app().await;
+    let r = app.client.put(app.url("/v1/tokens")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
+    let allow = r.headers()["allow"].to_str().unwrap().to_string();
+    assert!(allow.contains("GET") && allow.contains("POST"), "{allow}");
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+}
