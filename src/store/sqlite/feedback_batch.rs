@@ -10,6 +10,7 @@ use std::collections::{HashMap, HashSet};
 use sqlx::{Row, SqliteConnection};
 
 use super::rows;
+use super::writes::{CREATE_USERS_SQL, NewUsers};
 use crate::store::StoreError;
 use crate::store::types::{Appended, NewFeedback, StoredFeedback};
 
@@ -174,18 +175,7 @@ async fn write_created(
         .collect();
     let mut sql = String::new();
     if !new_users.is_empty() {
-        // Incarnations continue the stored counter: the k-th new user (from 1) gets
-        // counter + k, then the counter moves on by the number of new users.
-        sql.push_str(
-            "INSERT INTO users (user_id, incarnation, created_at)
-                 SELECT json_extract(value, '$[0]'),
-                        COALESCE((SELECT value FROM meta WHERE key = 'incarnation'), 0)
-                            + json_extract(value, '$[1]'), ?
-                 FROM json_each(?);
-             INSERT INTO meta (key, value) VALUES ('incarnation', ?)
-                 ON CONFLICT (key) DO UPDATE SET value = value + excluded.value;
-             INSERT INTO user_state (user_id) SELECT value FROM json_each(?);",
-        );
+        sql.push_str(CREATE_USERS_SQL);
     }
     for chunk in created.chunks(ROWS_PER_INSERT) {
         sql.push_str(
@@ -209,16 +199,12 @@ async fn write_created(
 
     let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
     if !new_users.is_empty() {
-        let numbered: Vec<(&str, usize)> = new_users
-            .iter()
-            .enumerate()
-            .map(|(k, u)| (*u, k + 1))
-            .collect();
+        let new = NewUsers::new(&new_users, &run[created[0]].received_at);
         q = q
-            .bind(run[created[0]].received_at.to_rfc3339())
-            .bind(rows::to_json(&numbered))
-            .bind(new_users.len() as i64)
-            .bind(rows::to_json(&new_users));
+            .bind(new.created_at)
+            .bind(new.numbered)
+            .bind(new.count)
+            .bind(new.users);
     }
     for &i in created {
         let f = run[i];

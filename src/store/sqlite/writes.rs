@@ -20,37 +20,63 @@ pub type WriteResult<T> = Result<T, StoreError>;
 /// Versions kept per user (the active one is kept regardless).
 const VERSIONS_KEPT: i64 = 50;
 
-/// The user's incarnation, creating the user if needed.
+/// Creates users that do not exist yet, each with its state row and the next incarnation:
+/// the k-th new user (from 1) gets the stored counter + k, then the counter moves on by their
+/// number. Bind [`NewUsers`]' four values, in order.
+pub const CREATE_USERS_SQL: &str = "INSERT INTO users (user_id, incarnation, created_at)
+         SELECT json_extract(value, '$[0]'),
+                COALESCE((SELECT value FROM meta WHERE key = 'incarnation'), 0)
+                    + json_extract(value, '$[1]'), ?
+         FROM json_each(?);
+     INSERT INTO meta (key, value) VALUES ('incarnation', ?)
+         ON CONFLICT (key) DO UPDATE SET value = value + excluded.value;
+     INSERT INTO user_state (user_id) SELECT value FROM json_each(?);";
+
+/// The values [`CREATE_USERS_SQL`] binds: creation time, the users numbered from 1, their
+/// count, and the users.
+pub struct NewUsers {
+    pub created_at: String,
+    pub numbered: String,
+    pub count: i64,
+    pub users: String,
+}
+
+impl NewUsers {
+    /// For `users`, none of which exists yet, created at `at`.
+    pub fn new(users: &[&str], at: &Timestamp) -> Self {
+        let numbered: Vec<(&str, usize)> =
+            users.iter().enumerate().map(|(k, u)| (*u, k + 1)).collect();
+        Self {
+            created_at: at.to_rfc3339(),
+            numbered: rows::to_json(&numbered),
+            count: users.len() as i64,
+            users: rows::to_json(&users),
+        }
+    }
+}
+
+/// Creates the user if it does not exist.
 async fn ensure_user(
     conn: &mut SqliteConnection,
     user: &UserId,
     now: &Timestamp,
-) -> WriteResult<i64> {
-    if let Some(row) = sqlx::query("SELECT incarnation FROM users WHERE user_id = ?")
+) -> WriteResult<()> {
+    let exists = sqlx::query("SELECT 1 FROM users WHERE user_id = ?")
         .bind(user.as_str())
         .fetch_optional(&mut *conn)
         .await?
-    {
-        return Ok(row.try_get(0)?);
+        .is_some();
+    if !exists {
+        let new = NewUsers::new(&[user.as_str()], now);
+        sqlx::query(CREATE_USERS_SQL)
+            .bind(new.created_at)
+            .bind(new.numbered)
+            .bind(new.count)
+            .bind(new.users)
+            .execute(&mut *conn)
+            .await?;
     }
-    let next: i64 = sqlx::query(
-        "INSERT INTO meta (key, value) VALUES ('incarnation', 1)
-         ON CONFLICT (key) DO UPDATE SET value = value + 1 RETURNING value",
-    )
-    .fetch_one(&mut *conn)
-    .await?
-    .try_get(0)?;
-    sqlx::query("INSERT INTO users (user_id, incarnation, created_at) VALUES (?, ?, ?)")
-        .bind(user.as_str())
-        .bind(next)
-        .bind(now.to_rfc3339())
-        .execute(&mut *conn)
-        .await?;
-    sqlx::query("INSERT INTO user_state (user_id) VALUES (?)")
-        .bind(user.as_str())
-        .execute(&mut *conn)
-        .await?;
-    Ok(next)
+    Ok(())
 }
 
 pub fn stored_feedback(row: &sqlx::sqlite::SqliteRow) -> WriteResult<StoredFeedback> {
