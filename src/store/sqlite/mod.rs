@@ -136,6 +136,26 @@ fn unexpected() -> StoreError {
     StoreError::Corrupt("writer answered with the wrong result kind".into())
 }
 
+/// The next due retrain. The earliest due mark is among three kinds of candidates (see
+/// migration 0003): the smallest last_ms and the smallest first_ms of marks without a retry
+/// time, and every mark waiting for a retry. Each is an index seek, not a scan of every mark.
+/// UNION ALL, not UNION: for a UNION SQLite merges the candidates in user_id order and reads
+/// them from the primary key, a scan of every mark (measured: 7 ms with 60 000 marks
+/// waiting, on every claim). A user found twice is harmless under `LIMIT 1`.
+const CLAIM_SQL: &str = "WITH busy(user_id) AS (SELECT value FROM json_each(?3)),
+         candidates(user_id) AS (
+             SELECT user_id FROM (SELECT user_id FROM retrain_marks
+                 WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY last_ms LIMIT 1)
+             UNION ALL
+             SELECT user_id FROM (SELECT user_id FROM retrain_marks
+                 WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY first_ms LIMIT 1)
+             UNION ALL
+             SELECT user_id FROM retrain_marks WHERE retry_at_ms > 0 AND user_id NOT IN busy)
+         SELECT m.user_id, u.incarnation, m.last_seq, m.attempts,
+                MAX(MIN(m.last_ms + ?1, m.first_ms + ?2), m.retry_at_ms) AS due
+         FROM candidates c JOIN retrain_marks m USING (user_id) JOIN users u USING (user_id)
+         ORDER BY due, m.user_id LIMIT 1";
+
 const VERSION_COLUMNS: &str = "version, trained_at, published, verdict, reasons, feedback_events, \
      consistency_ratio, policy, report";
 
@@ -199,29 +219,12 @@ impl Store for SqliteStore {
     ) -> Result<Claim, StoreError> {
         // The busy list is at most the number of training threads long.
         let busy_json = rows::to_json(&busy.iter().map(UserId::as_str).collect::<Vec<_>>());
-        // The earliest due mark is among three kinds of candidates (see migration 0003):
-        // the smallest last_ms and the smallest first_ms of marks without a retry time, and
-        // every mark waiting for a retry. Each is an index seek, not a scan of every mark.
-        let row = sqlx::query(
-            "WITH busy(user_id) AS (SELECT value FROM json_each(?3)),
-             candidates(user_id) AS (
-                 SELECT user_id FROM (SELECT user_id FROM retrain_marks
-                     WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY last_ms LIMIT 1)
-                 UNION
-                 SELECT user_id FROM (SELECT user_id FROM retrain_marks
-                     WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY first_ms LIMIT 1)
-                 UNION
-                 SELECT user_id FROM retrain_marks WHERE retry_at_ms > 0 AND user_id NOT IN busy)
-             SELECT m.user_id, u.incarnation, m.last_seq, m.attempts,
-                    MAX(MIN(m.last_ms + ?1, m.first_ms + ?2), m.retry_at_ms) AS due
-             FROM candidates c JOIN retrain_marks m USING (user_id) JOIN users u USING (user_id)
-             ORDER BY due, m.user_id LIMIT 1",
-        )
-        .bind(timing.debounce_ms)
-        .bind(timing.max_delay_ms)
-        .bind(busy_json)
-        .fetch_optional(&self.pool)
-        .await?;
+        let row = sqlx::query(CLAIM_SQL)
+            .bind(timing.debounce_ms)
+            .bind(timing.max_delay_ms)
+            .bind(busy_json)
+            .fetch_optional(&self.pool)
+            .await?;
         let Some(row) = row else {
             return Ok(Claim::Idle(None));
         };
@@ -755,5 +758,44 @@ mod tests {
             claimed(store.claim_due(9_000, &timing, &both).await.unwrap()),
             "steady"
         );
+    }
+
+    /// The claim runs after every retrain while marks pile up, so it must stay a few index
+    /// seeks: no step of its plan may read every mark.
+    #[tokio::test]
+    async fn the_claim_plan_reads_no_whole_table() {
+        let dir = tempfile::tempdir().unwrap();
+        let settings = SqliteSettings {
+            url: format!("sqlite://{}", dir.path().join("t.db").display()),
+            max_batch: 64,
+            readers: 1,
+        };
+        let (store, _writer) = SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
+            .await
+            .unwrap();
+        let plan: Vec<String> = sqlx::query(sqlx::AssertSqlSafe(format!(
+            "EXPLAIN QUERY PLAN {CLAIM_SQL}"
+        )))
+        .bind(1_000)
+        .bind(5_000)
+        .bind("[]")
+        .fetch_all(&store.pool)
+        .await
+        .unwrap()
+        .iter()
+        .map(|row| row.get::<String, _>(3))
+        .collect();
+        let marks: Vec<&String> = plan
+            .iter()
+            .filter(|s| s.contains("retrain_marks"))
+            .collect();
+        assert!(marks.len() >= 3, "{plan:#?}");
+        for step in marks {
+            let by_due_index = step.starts_with("SCAN retrain_marks USING INDEX retrain_marks_by_");
+            assert!(
+                step.starts_with("SEARCH") || by_due_index,
+                "a step reads every mark: {step}\n{plan:#?}"
+            );
+        }
     }
 }
