@@ -1,11 +1,15 @@
-//! Appending a run of feedback events in two round trips to SQLite's thread, whatever the
-//! run's length: one query reads everything the run could collide with, one script writes
-//! it all. Under load each round trip waits for that thread to be scheduled, and those
-//! waits, not the fsync, are what limit a group commit (measured: ~0.6 ms a round trip on two
-//! busy cores). The outcome is the same as appending the events one after another: a later
-//! event in the run sees the earlier ones.
+//! Appending a run of feedback events in one round trip to SQLite's thread, whatever the
+//! run's length: one script opens the batch's transaction, creates the users it names,
+//! inserts the events (an event id already stored, or a decision already redeemed, makes its
+//! row a no-op), marks the users whose events went in and, when the run ends the batch,
+//! commits. Under load each round trip waits for that thread to be scheduled, so round trips
+//! and the pages a commit writes, not the fsync, limit a group commit. Only the events that
+//! did not go in (retries and conflicts, rare) take one more query, to tell them apart.
+//!
+//! The outcome is the same as appending the events one after another: a later event in the
+//! run sees the earlier ones, because SQLite inserts a multi-row VALUES list row by row.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 use sqlx::{Row, SqliteConnection};
 
@@ -32,28 +36,195 @@ fn stored(f: &NewFeedback) -> StoredFeedback {
     }
 }
 
-/// What the run's ids already refer to in the database.
+/// Whether the batch's transaction is still open after the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ended {
+    /// The caller commits it.
+    Open,
+    /// The run's script committed it.
+    Committed,
+}
+
+/// Opens the batch's transaction, appends `run` in order and marks its users for retraining.
+/// With `last`, nothing else follows in the batch and the run's script commits.
+/// On an error the transaction may be left open: the caller rolls it back.
+pub async fn append_run(
+    conn: &mut SqliteConnection,
+    run: &[&NewFeedback],
+    last: bool,
+) -> Result<(Vec<Appended<StoredFeedback>>, Ended), StoreError> {
+    let mut inserted = write_run(conn, run, last).await?;
+    // The row that went in for a key is the first of the run's events with that key and
+    // those fields; a later identical event is a duplicate of it.
+    let mut outcomes: Vec<Option<Appended<StoredFeedback>>> = run
+        .iter()
+        .map(|f| {
+            let key = (f.user_id.to_string(), f.event_id.to_string());
+            match inserted.get(&key) {
+                Some(fingerprint) if fingerprint[..] == f.fingerprint[..] => {
+                    inserted.remove(&key);
+                    Some(Appended::Created(stored(f)))
+                }
+                _ => None,
+            }
+        })
+        .collect();
+    let refused: Vec<&NewFeedback> = run
+        .iter()
+        .zip(&outcomes)
+        .filter(|(_, o)| o.is_none())
+        .map(|(f, _)| *f)
+        .collect();
+    if !refused.is_empty() {
+        let known = lookup(conn, &refused).await?;
+        for (o, f) in outcomes.iter_mut().zip(run).filter(|(o, _)| o.is_none()) {
+            *o = Some(known.refusal(f)?);
+        }
+    }
+    let ended = if last { Ended::Committed } else { Ended::Open };
+    Ok((outcomes.into_iter().flatten().collect(), ended))
+}
+
+/// Feedback rows in one multi-row INSERT: 14 values a row, 1 000 rows stay far below
+/// SQLite's limit of bound values.
+const ROWS_PER_INSERT: usize = 1000;
+
+/// Marks the users of the rows the INSERT just before it added. Their seqs are the newest
+/// `changes()` ones, as the writer holds the write lock while it assigns them in order. A
+/// mark covers the user's newest seq: a retrain that loads the user's events up to it has
+/// seen all of them. Bind the run's newest receipt time, in ms, twice (first and last).
+/// MATERIALIZED keeps SQLite from grouping by walking the whole (user_id, event_id) index.
+pub(super) const MARK_INSERTED_SQL: &str =
+    "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq)
+         WITH added(user_id, seq) AS MATERIALIZED (SELECT user_id, seq FROM feedback
+             WHERE seq > (SELECT MAX(seq) FROM feedback) - changes())
+         SELECT user_id, ?, ?, MAX(seq) FROM added WHERE true GROUP BY user_id
+         ON CONFLICT (user_id) DO UPDATE SET last_ms = excluded.last_ms,
+             last_seq = MAX(last_seq, excluded.last_seq);";
+
+/// Runs the run's script and returns the rows that went in: (user, event id) → fingerprint.
+/// Placeholders are bound in the order they appear.
+async fn write_run(
+    conn: &mut SqliteConnection,
+    run: &[&NewFeedback],
+    commit: bool,
+) -> Result<HashMap<Key, Vec<u8>>, StoreError> {
+    let mut users: Vec<&str> = Vec::with_capacity(run.len());
+    for f in run {
+        if !users.contains(&f.user_id.as_str()) {
+            users.push(f.user_id.as_str());
+        }
+    }
+    let newest_ms = run
+        .iter()
+        .map(|f| f.received_at.unix_ms())
+        .max()
+        .unwrap_or_default();
+    let mut sql = String::from("BEGIN IMMEDIATE;");
+    sql.push_str(CREATE_USERS_SQL);
+    for chunk in run.chunks(ROWS_PER_INSERT) {
+        sql.push_str(
+            "INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m, rear_gap_m,
+                 rear_speed_kph, action, reward, propensity, policy_source, model_version,
+                 occurred_at, received_at, fingerprint) VALUES ",
+        );
+        sql.push_str(&vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "));
+        sql.push_str(" ON CONFLICT DO NOTHING RETURNING user_id, event_id, fingerprint;");
+        sql.push_str(MARK_INSERTED_SQL);
+    }
+    if commit {
+        sql.push_str("COMMIT;");
+    }
+
+    let new = NewUsers::new(&users, &run[0].received_at);
+    let mut q = sqlx::query(sqlx::AssertSqlSafe(sql))
+        .bind(new.created_at)
+        .bind(new.users.clone())
+        .bind(new.users);
+    for chunk in run.chunks(ROWS_PER_INSERT) {
+        for f in chunk {
+            let [front, rear, speed] = f.context.values();
+            q = q
+                .bind(f.event_id.as_str())
+                .bind(f.user_id.as_str())
+                .bind(f.decision_id.as_deref())
+                .bind(front)
+                .bind(rear)
+                .bind(speed)
+                .bind(f.action.as_str())
+                .bind(f.reward.as_i64())
+                .bind(f.propensity)
+                .bind(f.policy_source.map(|s| s.as_str()))
+                .bind(f.model_version)
+                .bind(f.occurred_at.to_rfc3339())
+                .bind(f.received_at.to_rfc3339())
+                .bind(&f.fingerprint[..]);
+        }
+        q = q.bind(newest_ms).bind(newest_ms);
+    }
+    let mut inserted = HashMap::with_capacity(run.len());
+    for row in q.fetch_all(&mut *conn).await? {
+        inserted.insert(
+            (row.try_get("user_id")?, row.try_get("event_id")?),
+            row.try_get("fingerprint")?,
+        );
+    }
+    Ok(inserted)
+}
+
+/// What the refused events collided with in the database.
 #[derive(Default)]
 struct Known {
     /// Stored events by (user, event id), with their fingerprints.
     events: HashMap<Key, (Vec<u8>, StoredFeedback)>,
     /// Redeemed decisions by (user, decision id), with the redeeming event id.
     redeemed: HashMap<Key, String>,
-    /// Users that exist.
-    users: HashSet<String>,
 }
 
-/// One query for the events, decisions and users the run names.
-async fn lookup(conn: &mut SqliteConnection, run: &[&NewFeedback]) -> Result<Known, StoreError> {
-    let keys: Vec<(&str, &str)> = run
+impl Known {
+    /// Why `f` did not go in: its event id is stored (the same fields make it a duplicate,
+    /// others a conflict), or its decision was redeemed by another event.
+    fn refusal(&self, f: &NewFeedback) -> Result<Appended<StoredFeedback>, StoreError> {
+        let key = (f.user_id.to_string(), f.event_id.to_string());
+        if let Some((fingerprint, event)) = self.events.get(&key) {
+            return Ok(if fingerprint[..] == f.fingerprint[..] {
+                Appended::Duplicate(event.clone())
+            } else {
+                Appended::Conflict(format!(
+                    "event_id {} was already stored with other fields",
+                    f.event_id
+                ))
+            });
+        }
+        let redeemer = f
+            .decision_id
+            .as_ref()
+            .and_then(|d| self.redeemed.get(&(f.user_id.to_string(), d.clone())));
+        match redeemer {
+            Some(by) => Ok(Appended::Conflict(format!(
+                "the decision was already redeemed by event {by}"
+            ))),
+            None => Err(StoreError::Corrupt(format!(
+                "event {} was neither stored nor refused",
+                f.event_id
+            ))),
+        }
+    }
+}
+
+/// One query for the stored events and redeemed decisions the refused events name.
+async fn lookup(
+    conn: &mut SqliteConnection,
+    refused: &[&NewFeedback],
+) -> Result<Known, StoreError> {
+    let keys: Vec<(&str, &str)> = refused
         .iter()
         .map(|f| (f.user_id.as_str(), f.event_id.as_str()))
         .collect();
-    let decisions: Vec<(&str, &str)> = run
+    let decisions: Vec<(&str, &str)> = refused
         .iter()
         .filter_map(|f| f.decision_id.as_deref().map(|d| (f.user_id.as_str(), d)))
         .collect();
-    let users: Vec<&str> = run.iter().map(|f| f.user_id.as_str()).collect();
     let mut known = Known::default();
     for row in sqlx::query(
         "SELECT 'event' AS kind, f.event_id, f.user_id, f.decision_id, f.front_gap_m, f.rear_gap_m,
@@ -65,180 +236,27 @@ async fn lookup(conn: &mut SqliteConnection, run: &[&NewFeedback]) -> Result<Kno
          SELECT 'decision', f.event_id, f.user_id, f.decision_id, NULL, NULL, NULL, NULL, NULL,
                 NULL, NULL, NULL, NULL, NULL, NULL
          FROM json_each(?) j JOIN feedback f
-           ON f.user_id = json_extract(j.value, '$[0]') AND f.decision_id = json_extract(j.value, '$[1]')
-         UNION ALL
-         SELECT 'user', NULL, user_id, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL,
-                NULL, NULL
-         FROM users WHERE user_id IN (SELECT value FROM json_each(?))",
+           ON f.user_id = json_extract(j.value, '$[0]') AND f.decision_id = json_extract(j.value, '$[1]')",
     )
     .bind(rows::to_json(&keys))
     .bind(rows::to_json(&decisions))
-    .bind(rows::to_json(&users))
     .fetch_all(&mut *conn)
     .await?
     {
         let kind: String = row.try_get("kind")?;
-        match kind.as_str() {
-            "event" => {
-                let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
-                let event = super::writes::stored_feedback(&row)?;
-                known.events.insert(
-                    (event.user_id.clone(), event.event_id.clone()),
-                    (fingerprint, event),
-                );
-            }
-            "decision" => {
-                known.redeemed.insert(
-                    (row.try_get("user_id")?, row.try_get("decision_id")?),
-                    row.try_get("event_id")?,
-                );
-            }
-            _ => {
-                known.users.insert(row.try_get("user_id")?);
-            }
+        if kind == "event" {
+            let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
+            let event = super::writes::stored_feedback(&row)?;
+            known.events.insert(
+                (event.user_id.clone(), event.event_id.clone()),
+                (fingerprint, event),
+            );
+        } else {
+            known.redeemed.insert(
+                (row.try_get("user_id")?, row.try_get("decision_id")?),
+                row.try_get("event_id")?,
+            );
         }
     }
     Ok(known)
-}
-
-/// Appends `run` in order and marks its users for retraining.
-pub async fn append_run(
-    conn: &mut SqliteConnection,
-    run: &[&NewFeedback],
-) -> Result<Vec<Appended<StoredFeedback>>, StoreError> {
-    let Known {
-        events: existing,
-        mut redeemed,
-        users: known,
-    } = lookup(conn, run).await?;
-
-    // Decide each event in order, as one-by-one appends would.
-    let mut outcomes: Vec<Option<Appended<StoredFeedback>>> = Vec::with_capacity(run.len());
-    let mut created: Vec<usize> = Vec::new();
-    let mut created_keys: HashMap<Key, usize> = HashMap::new();
-    for (i, f) in run.iter().enumerate() {
-        let key = (f.user_id.to_string(), f.event_id.to_string());
-        let earlier = created_keys
-            .get(&key)
-            .map(|&j| (run[j].fingerprint.to_vec(), stored(run[j])));
-        let outcome = match earlier.or_else(|| existing.get(&key).cloned()) {
-            Some((fingerprint, event)) if fingerprint == f.fingerprint => {
-                Some(Appended::Duplicate(event))
-            }
-            Some(_) => Some(Appended::Conflict(format!(
-                "event_id {} was already stored with other fields",
-                f.event_id
-            ))),
-            None => f.decision_id.as_ref().and_then(|d| {
-                redeemed.get(&(f.user_id.to_string(), d.clone())).map(|by| {
-                    Appended::Conflict(format!("the decision was already redeemed by event {by}"))
-                })
-            }),
-        };
-        if outcome.is_none() {
-            if let Some(d) = &f.decision_id {
-                redeemed.insert((f.user_id.to_string(), d.clone()), f.event_id.to_string());
-            }
-            created_keys.insert(key, i);
-            created.push(i);
-        }
-        outcomes.push(outcome);
-    }
-    if created.is_empty() {
-        return Ok(outcomes.into_iter().flatten().collect());
-    }
-    write_created(conn, run, &created, &known).await?;
-    Ok(outcomes
-        .into_iter()
-        .enumerate()
-        .map(|(i, o)| o.unwrap_or_else(|| Appended::Created(stored(run[i]))))
-        .collect())
-}
-
-/// Feedback rows in one multi-row INSERT: 14 values a row, 1 000 rows stay far below
-/// SQLite's limit of bound values.
-const ROWS_PER_INSERT: usize = 1000;
-
-/// One script for the whole run: new users (with their incarnations and state rows), the
-/// events, and one retrain mark per user. Placeholders are bound in the order they appear.
-async fn write_created(
-    conn: &mut SqliteConnection,
-    run: &[&NewFeedback],
-    created: &[usize],
-    known: &HashSet<String>,
-) -> Result<(), StoreError> {
-    let mut seen = HashSet::new();
-    let new_users: Vec<&str> = created
-        .iter()
-        .map(|&i| run[i].user_id.as_str())
-        .filter(|u| !known.contains(*u) && seen.insert(*u))
-        .collect();
-    let mut sql = String::new();
-    if !new_users.is_empty() {
-        sql.push_str(CREATE_USERS_SQL);
-    }
-    for chunk in created.chunks(ROWS_PER_INSERT) {
-        sql.push_str(
-            "INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m, rear_gap_m,
-                 rear_speed_kph, action, reward, propensity, policy_source, model_version,
-                 occurred_at, received_at, fingerprint) VALUES ",
-        );
-        sql.push_str(&vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "));
-        sql.push(';');
-    }
-    // A mark covers every feedback seq up to the newest stored: a retrain that loads the
-    // user's events up to it has seen all of this run's.
-    sql.push_str(
-        "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq)
-             SELECT json_extract(value, '$[0]'), json_extract(value, '$[1]'),
-                    json_extract(value, '$[2]'), (SELECT MAX(seq) FROM feedback)
-             FROM json_each(?) WHERE true
-             ON CONFLICT (user_id) DO UPDATE SET last_ms = excluded.last_ms,
-                 last_seq = MAX(last_seq, excluded.last_seq);",
-    );
-
-    let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
-    if !new_users.is_empty() {
-        let new = NewUsers::new(&new_users, &run[created[0]].received_at);
-        q = q
-            .bind(new.created_at)
-            .bind(new.numbered)
-            .bind(new.count)
-            .bind(new.users);
-    }
-    for &i in created {
-        let f = run[i];
-        let [front, rear, speed] = f.context.values();
-        q = q
-            .bind(f.event_id.as_str())
-            .bind(f.user_id.as_str())
-            .bind(f.decision_id.as_deref())
-            .bind(front)
-            .bind(rear)
-            .bind(speed)
-            .bind(f.action.as_str())
-            .bind(f.reward.as_i64())
-            .bind(f.propensity)
-            .bind(f.policy_source.map(|s| s.as_str()))
-            .bind(f.model_version)
-            .bind(f.occurred_at.to_rfc3339())
-            .bind(f.received_at.to_rfc3339())
-            .bind(&f.fingerprint[..]);
-    }
-    // (first and last receipt ms) per user, in first-seen order.
-    let mut marks: Vec<(&str, i64, i64)> = Vec::new();
-    let mut at: HashMap<&str, usize> = HashMap::new();
-    for &i in created {
-        let f = run[i];
-        let ms = f.received_at.unix_ms();
-        match at.get(f.user_id.as_str()) {
-            Some(&k) => marks[k] = (marks[k].0, marks[k].1.min(ms), marks[k].2.max(ms)),
-            None => {
-                at.insert(f.user_id.as_str(), marks.len());
-                marks.push((f.user_id.as_str(), ms, ms));
-            }
-        }
-    }
-    q.bind(rows::to_json(&marks)).execute(&mut *conn).await?;
-    Ok(())
 }

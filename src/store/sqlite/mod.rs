@@ -798,4 +798,121 @@ mod tests {
             );
         }
     }
+
+    fn outcome(a: &Appended<crate::store::types::StoredFeedback>) -> String {
+        match a {
+            Appended::Created(f) => format!("created {}/{}", f.user_id, f.event_id),
+            Appended::Duplicate(f) => format!("duplicate {}/{}", f.user_id, f.event_id),
+            Appended::Conflict(why) => format!("conflict: {why}"),
+        }
+    }
+
+    /// One run's outcomes are those of appending its events one by one, new users are
+    /// numbered after the counter, and only users whose events went in are marked.
+    #[tokio::test]
+    async fn a_feedback_run_appends_as_one_by_one_and_marks_only_users_with_new_events() {
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite://{}", dir.path().join("t.db").display());
+        let mut conn = direct_connection(&url).await.unwrap();
+        let mut other_fields = event("b", "e1", 20);
+        other_fields.fingerprint = [9; 32];
+        let mut redeems = event("a", "e2", 30);
+        redeems.decision_id = Some("d1".into());
+        let mut redeems_again = event("a", "e33", 40);
+        redeems_again.decision_id = Some("d1".into());
+        let run = [
+            event("a", "e1", 10),
+            event("b", "e1", 20),
+            event("a", "e1", 10),
+            redeems,
+            redeems_again,
+            other_fields,
+        ];
+        let refs: Vec<&NewFeedback> = run.iter().collect();
+        let (outcomes, ended) = feedback_batch::append_run(&mut conn, &refs, true)
+            .await
+            .unwrap();
+        assert_eq!(ended, feedback_batch::Ended::Committed);
+        let got: Vec<String> = outcomes.iter().map(outcome).collect();
+        assert_eq!(
+            got,
+            [
+                "created a/e1",
+                "created b/e1",
+                "duplicate a/e1",
+                "created a/e2",
+                "conflict: the decision was already redeemed by event e2",
+                "conflict: event_id e1 was already stored with other fields",
+            ]
+        );
+        let users: Vec<(String, i64)> =
+            sqlx::query_as("SELECT user_id, incarnation FROM users ORDER BY user_id")
+                .fetch_all(&mut conn)
+                .await
+                .unwrap();
+        assert_eq!(users, [("a".into(), 1), ("b".into(), 2)]);
+        let marks: Vec<(String, i64, i64)> = sqlx::query_as(
+            "SELECT m.user_id, m.last_ms, m.last_seq = (SELECT MAX(seq) FROM feedback f
+                 WHERE f.user_id = m.user_id) FROM retrain_marks m ORDER BY user_id",
+        )
+        .fetch_all(&mut conn)
+        .await
+        .unwrap();
+        assert_eq!(marks, [("a".into(), 40, 1), ("b".into(), 40, 1)]);
+
+        // A retrained user (mark gone) is not marked again by a retry; a new user is
+        // numbered after the counter; an open run leaves the transaction to the caller.
+        sqlx::query("DELETE FROM retrain_marks")
+            .execute(&mut conn)
+            .await
+            .unwrap();
+        let run = [event("a", "e1", 50), event("c", "e1", 60)];
+        let refs: Vec<&NewFeedback> = run.iter().collect();
+        let (outcomes, ended) = feedback_batch::append_run(&mut conn, &refs, false)
+            .await
+            .unwrap();
+        assert_eq!(ended, feedback_batch::Ended::Open);
+        sqlx::query("COMMIT").execute(&mut conn).await.unwrap();
+        let got: Vec<String> = outcomes.iter().map(outcome).collect();
+        assert_eq!(got, ["duplicate a/e1", "created c/e1"]);
+        let marked: Vec<(String,)> = sqlx::query_as("SELECT user_id FROM retrain_marks")
+            .fetch_all(&mut conn)
+            .await
+            .unwrap();
+        assert_eq!(marked, [("c".into(),)]);
+        let c: (i64,) = sqlx::query_as("SELECT incarnation FROM users WHERE user_id = 'c'")
+            .fetch_one(&mut conn)
+            .await
+            .unwrap();
+        assert_eq!(c.0, 3);
+    }
+
+    /// The mark statement must read only the rows the run just added, not walk an index.
+    #[tokio::test]
+    async fn marking_a_run_reads_only_the_rows_it_added() {
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite://{}", dir.path().join("t.db").display());
+        let mut conn = direct_connection(&url).await.unwrap();
+        let plan: Vec<String> = sqlx::query(sqlx::AssertSqlSafe(format!(
+            "EXPLAIN QUERY PLAN {}",
+            feedback_batch::MARK_INSERTED_SQL
+        )))
+        .bind(1)
+        .bind(1)
+        .fetch_all(&mut conn)
+        .await
+        .unwrap()
+        .iter()
+        .map(|row| row.get::<String, _>(3))
+        .collect();
+        assert!(
+            plan.iter()
+                .any(|s| s == "SEARCH feedback USING INTEGER PRIMARY KEY (rowid>?)"),
+            "{plan:#?}"
+        );
+        assert!(
+            !plan.iter().any(|s| s.starts_with("SCAN feedback")),
+            "{plan:#?}"
+        );
+    }
 }

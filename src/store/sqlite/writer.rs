@@ -156,34 +156,58 @@ async fn run(
 
 type Applied = (Done, Vec<Change>);
 
+/// Runs the batch in one transaction. The feedback appends go first, as one run, whatever
+/// their place in the queue: they are concurrent requests, so any order among them and the
+/// other operations is one a client could have seen, and one run costs two round trips to
+/// SQLite's thread however many appends it carries. Each round trip waits for that thread to
+/// be scheduled, so the transaction's BEGIN and COMMIT ride along in the run's own scripts.
 async fn commit_batch(
     conn: &mut SqliteConnection,
     batch: &mut [Request],
 ) -> Result<Vec<Applied>, StoreError> {
-    let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
-    let mut results = Vec::with_capacity(batch.len());
-    let mut i = 0;
-    while i < batch.len() {
-        // A run of feedback appends goes in with a few statements for the whole run.
-        let run: Vec<&NewFeedback> = batch[i..]
+    let result = apply_batch(conn, batch).await;
+    if result.is_err() {
+        // The transaction may be open or already rolled back by SQLite; both end here.
+        let _ = sqlx::query("ROLLBACK").execute(&mut *conn).await;
+    }
+    result
+}
+
+async fn apply_batch(
+    conn: &mut SqliteConnection,
+    batch: &mut [Request],
+) -> Result<Vec<Applied>, StoreError> {
+    let (feedback, others): (Vec<usize>, Vec<usize>) =
+        (0..batch.len()).partition(|&i| matches!(batch[i].op, Op::Feedback(_)));
+    let mut results: Vec<Option<Applied>> = Vec::new();
+    results.resize_with(batch.len(), || None);
+    let mut open = true;
+    if feedback.is_empty() {
+        sqlx::query("BEGIN IMMEDIATE").execute(&mut *conn).await?;
+    } else {
+        let run: Vec<&NewFeedback> = feedback
             .iter()
-            .map_while(|r| match &r.op {
+            .filter_map(|&i| match &batch[i].op {
                 Op::Feedback(f) => Some(&**f),
                 _ => None,
             })
             .collect();
-        if !run.is_empty() {
-            i += run.len();
-            for outcome in feedback_batch::append_run(&mut tx, &run).await? {
-                results.push((Done::Feedback(outcome), Vec::new()));
-            }
-        } else {
-            results.push(apply(&mut tx, &batch[i].op).await?);
-            i += 1;
+        let (outcomes, ended) = feedback_batch::append_run(conn, &run, others.is_empty()).await?;
+        open = ended == feedback_batch::Ended::Open;
+        for (&i, outcome) in feedback.iter().zip(outcomes) {
+            results[i] = Some((Done::Feedback(outcome), Vec::new()));
         }
     }
-    tx.commit().await?;
-    Ok(results)
+    for &i in &others {
+        results[i] = Some(apply(conn, &batch[i].op).await?);
+    }
+    if open {
+        sqlx::query("COMMIT").execute(&mut *conn).await?;
+    }
+    results
+        .into_iter()
+        .map(|r| r.ok_or_else(|| StoreError::Corrupt("a write in the batch got no result".into())))
+        .collect()
 }
 
 fn unexpected_feedback() -> StoreError {

@@ -20,36 +20,31 @@ pub type WriteResult<T> = Result<T, StoreError>;
 /// Versions kept per user (the active one is kept regardless).
 const VERSIONS_KEPT: i64 = 50;
 
-/// Creates users that do not exist yet, each with its state row and the next incarnation:
-/// the k-th new user (from 1) gets the stored counter + k, then the counter moves on by their
-/// number. Bind [`NewUsers`]' four values, in order.
+/// Creates the users of a JSON list that do not exist yet, each with its state row and the
+/// next incarnation: the k-th new user (from 1, in list order) gets the stored counter + k,
+/// and the counter moves on to the newest incarnation. Bind [`NewUsers`]' values: creation
+/// time, then the list twice.
 pub const CREATE_USERS_SQL: &str = "INSERT INTO users (user_id, incarnation, created_at)
-         SELECT json_extract(value, '$[0]'),
-                COALESCE((SELECT value FROM meta WHERE key = 'incarnation'), 0)
-                    + json_extract(value, '$[1]'), ?
-         FROM json_each(?);
-     INSERT INTO meta (key, value) VALUES ('incarnation', ?)
-         ON CONFLICT (key) DO UPDATE SET value = value + excluded.value;
-     INSERT INTO user_state (user_id) SELECT value FROM json_each(?);";
+         SELECT j.value, COALESCE((SELECT value FROM meta WHERE key = 'incarnation'), 0)
+                    + row_number() OVER (ORDER BY j.key), ?
+         FROM json_each(?) j WHERE NOT EXISTS (SELECT 1 FROM users u WHERE u.user_id = j.value);
+     INSERT INTO meta (key, value)
+         SELECT 'incarnation', COALESCE(MAX(incarnation), 0) FROM users WHERE true
+         ON CONFLICT (key) DO UPDATE SET value = MAX(value, excluded.value);
+     INSERT INTO user_state (user_id) SELECT value FROM json_each(?) WHERE true
+         ON CONFLICT (user_id) DO NOTHING;";
 
-/// The values [`CREATE_USERS_SQL`] binds: creation time, the users numbered from 1, their
-/// count, and the users.
+/// The values [`CREATE_USERS_SQL`] binds.
 pub struct NewUsers {
     pub created_at: String,
-    pub numbered: String,
-    pub count: i64,
     pub users: String,
 }
 
 impl NewUsers {
-    /// For `users`, none of which exists yet, created at `at`.
+    /// For `users` (distinct), created at `at` if they do not exist.
     pub fn new(users: &[&str], at: &Timestamp) -> Self {
-        let numbered: Vec<(&str, usize)> =
-            users.iter().enumerate().map(|(k, u)| (*u, k + 1)).collect();
         Self {
             created_at: at.to_rfc3339(),
-            numbered: rows::to_json(&numbered),
-            count: users.len() as i64,
             users: rows::to_json(&users),
         }
     }
@@ -61,21 +56,13 @@ async fn ensure_user(
     user: &UserId,
     now: &Timestamp,
 ) -> WriteResult<()> {
-    let exists = sqlx::query("SELECT 1 FROM users WHERE user_id = ?")
-        .bind(user.as_str())
-        .fetch_optional(&mut *conn)
-        .await?
-        .is_some();
-    if !exists {
-        let new = NewUsers::new(&[user.as_str()], now);
-        sqlx::query(CREATE_USERS_SQL)
-            .bind(new.created_at)
-            .bind(new.numbered)
-            .bind(new.count)
-            .bind(new.users)
-            .execute(&mut *conn)
-            .await?;
-    }
+    let new = NewUsers::new(&[user.as_str()], now);
+    sqlx::query(CREATE_USERS_SQL)
+        .bind(new.created_at)
+        .bind(new.users.clone())
+        .bind(new.users)
+        .execute(&mut *conn)
+        .await?;
     Ok(())
 }
 
