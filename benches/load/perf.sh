@@ -100,18 +100,22 @@ bench_batch() {
 
 bench_feedback() {
     start_ceiling
-    TACTICIAN_ADMIN_TOKEN=$TOKEN start_server feedback
     local base="" fb="" fp="" cl=""
     for round in $(seq "$ROUNDS"); do
         base+=" $("$load_root/target/release/examples/durable_baseline" "$work/baseline-$round.db" "$DURATION" | awk '{print $2}')"
+        # A fresh server each round: the retrains a round leaves behind would otherwise
+        # commit beside the next baseline and slow its fsyncs.
+        TACTICIAN_ADMIN_TOKEN=$TOKEN start_server "feedback-$round"
         read -r r p < <(MODE=feedback wrk_run "http://$address" "$lua/requests.lua"); fb+=" $r"; fp+=" $p"
+        kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
         read -r r p < <(MODE=decisions wrk_run "http://$ceiling" "$lua/requests.lua"); cl+=" $r"
     done
+    echo "feedback   rounds: baseline$base | feedback$fb | ceiling$cl"
     local b f c
     b=$(tr ' ' '\n' <<< "$base" | median); f=$(tr ' ' '\n' <<< "$fb" | median); c=$(tr ' ' '\n' <<< "$cl" | median)
     awk -v b="$b" -v f="$f" -v c="$c" -v p="$(tr ' ' '\n' <<< "$fp" | median)" 'BEGIN {
         printf "feedback   durable baseline %6.0f rows/s | feedback %6.0f req/s p99 %.2f ms | %.2fx the baseline, %.2fx the ceiling (%.0f req/s)\n", b, f, p, f / b, f / c, c }'
-    kill "$ceiling_pid" "$server_pid"; wait "$ceiling_pid" "$server_pid" 2>/dev/null || true
+    kill "$ceiling_pid"; wait "$ceiling_pid" 2>/dev/null || true
 }
 
 bench_mixed() {
