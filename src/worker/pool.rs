@@ -3,8 +3,9 @@
 //!
 //! Training is CPU-bound and can wait; a decision cannot. On a small machine a retrain
 //! running flat out on one core would otherwise take that core's share from the decision
-//! path (measured by `benches/load/perf.sh mixed`). At nice +10 the scheduler gives training
-//! the CPU the request threads leave idle, and still all of it when they are idle.
+//! path (measured by `benches/load/perf.sh mixed`). At nice 19, the lowest priority, the
+//! scheduler gives training the CPU the request threads leave idle, and still all of it when
+//! they are idle.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::mpsc;
@@ -15,8 +16,10 @@ use tokio::sync::oneshot;
 /// How much lower than the request threads the training threads run (Linux nice value) in a
 /// process that serves requests too. A worker-only process keeps the normal priority: there
 /// training competes only with its own database work, and renicing cost it a fifth of its
-/// throughput (`perf.sh retrain`).
-pub const TRAINING_NICE: i32 = 10;
+/// throughput (`perf.sh retrain`). 19 rather than 10: with a continual retrain beside full
+/// decision load, decisions ran 10–15 % faster (`perf.sh mixed`), and with no other load the
+/// retrain figure does not change.
+pub const TRAINING_NICE: i32 = 19;
 
 type Job = Box<dyn FnOnce() + Send>;
 
