@@ -123,9 +123,10 @@ bench_mixed() {
     local alone="" mixed="" ap="" mp=""
     for _ in $(seq "$ROUNDS"); do
         read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); alone+=" $r"; ap+=" $p"
-        # 40 connections, each pausing 18 ms after an answer (≈ 2 ms): about 2 000 feedback
-        # events/s over 200 users; the rate reached is printed.
-        MODE=feedback USERS=200 DELAY_MS=18 wrk -t1 -c40 -d"$((DURATION + 2))s" -s "$lua/requests.lua" "http://$address" > "$work/writer.out" &
+        # 52 connections, each pausing 18 ms after an answer (which takes ≈ 8 ms beside the
+        # decision load): about 2 000 feedback events/s over 200 users; the rate reached is
+        # printed.
+        MODE=feedback USERS=200 DELAY_MS=18 wrk -t1 -c52 -d"$((DURATION + 2))s" -s "$lua/requests.lua" "http://$address" > "$work/writer.out" &
         local writer=$!
         sleep 1
         read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); mixed+=" $r"; mp+=" $p"

@@ -2,7 +2,8 @@
 //! waiting, runs them in one transaction, commits once, and only then answers each request.
 //!
 //! One writer means no "database is locked" between our own writers; one commit per batch
-//! means one fsync per batch, however many requests it carries.
+//! means one fsync per batch, however many requests it carries. A batch less than half full
+//! waits up to a millisecond for more, so a steady trickle of writes shares commits too.
 
 use std::sync::Arc;
 
@@ -131,6 +132,10 @@ async fn run(
 ) {
     let mut batch = Vec::with_capacity(max_batch);
     while rx.recv_many(&mut batch, max_batch).await > 0 {
+        // A batch at least half full came from a queue that fills by itself.
+        if batch.len() * 2 < max_batch {
+            linger(&mut rx, &mut batch, max_batch).await;
+        }
         on_batch(batch.len());
         match commit_batch(&mut conn, &mut batch).await {
             Ok(results) => {
@@ -152,6 +157,28 @@ async fn run(
         }
     }
     let _ = conn.close().await;
+}
+
+/// How long a small batch waits for more writes before it commits. Every commit costs an
+/// fsync and the kernel's work behind it, whatever the batch's size; writes that trickle in
+/// (a steady feedback stream) would otherwise each pay for one. PostgreSQL's `commit_delay`
+/// does the same.
+///
+/// Measured with a steady 2 000 feedback events/s beside full decision load (`perf.sh
+/// mixed`): decisions at 0.82× of decisions alone with it, 0.71× without; a closed loop of 64
+/// feedback clients, which fills batches by itself, stays within noise (−3 %).
+const LINGER: std::time::Duration = std::time::Duration::from_millis(1);
+
+/// Lets a batch take the writes that arrive within [`LINGER`], up to `max_batch`.
+async fn linger(rx: &mut mpsc::Receiver<Request>, batch: &mut Vec<Request>, max_batch: usize) {
+    let deadline = tokio::time::Instant::now() + LINGER;
+    while batch.len() < max_batch {
+        let room = max_batch - batch.len();
+        match tokio::time::timeout_at(deadline, rx.recv_many(batch, room)).await {
+            Ok(0) | Err(_) => return,
+            Ok(_) => {}
+        }
+    }
 }
 
 type Applied = (Done, Vec<Change>);
