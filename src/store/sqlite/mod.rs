@@ -695,6 +695,28 @@ mod tests {
         }
     }
 
+    async fn temp_store(dir: &tempfile::TempDir) -> (SqliteStore, tokio::task::JoinHandle<()>) {
+        let settings = SqliteSettings {
+            url: format!("sqlite://{}", dir.path().join("t.db").display()),
+            max_batch: 64,
+            readers: 2,
+        };
+        SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
+            .await
+            .unwrap()
+    }
+
+    /// The steps of `sql`'s query plan (its parameters unbound, so NULL).
+    async fn query_plan(store: &SqliteStore, sql: &str) -> Vec<String> {
+        sqlx::query(sqlx::AssertSqlSafe(format!("EXPLAIN QUERY PLAN {sql}")))
+            .fetch_all(&store.pool)
+            .await
+            .unwrap()
+            .iter()
+            .map(|row| row.get::<String, _>(3))
+            .collect()
+    }
+
     fn claimed(claim: Claim) -> String {
         match claim {
             Claim::Job(job) => job.user_id.to_string(),
@@ -707,14 +729,7 @@ mod tests {
     #[tokio::test]
     async fn the_claim_finds_the_earliest_due_mark_by_either_rule_and_honours_retries() {
         let dir = tempfile::tempdir().unwrap();
-        let settings = SqliteSettings {
-            url: format!("sqlite://{}", dir.path().join("t.db").display()),
-            max_batch: 64,
-            readers: 2,
-        };
-        let (store, _writer) = SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
-            .await
-            .unwrap();
+        let (store, _writer) = temp_store(&dir).await;
         let timing = RetrainTiming {
             debounce_ms: 1_000,
             max_delay_ms: 5_000,
@@ -775,26 +790,8 @@ mod tests {
     #[tokio::test]
     async fn the_claim_plan_reads_no_whole_table() {
         let dir = tempfile::tempdir().unwrap();
-        let settings = SqliteSettings {
-            url: format!("sqlite://{}", dir.path().join("t.db").display()),
-            max_batch: 64,
-            readers: 1,
-        };
-        let (store, _writer) = SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
-            .await
-            .unwrap();
-        let plan: Vec<String> = sqlx::query(sqlx::AssertSqlSafe(format!(
-            "EXPLAIN QUERY PLAN {CLAIM_SQL}"
-        )))
-        .bind(1_000)
-        .bind(5_000)
-        .bind("[]")
-        .fetch_all(&store.pool)
-        .await
-        .unwrap()
-        .iter()
-        .map(|row| row.get::<String, _>(3))
-        .collect();
+        let (store, _writer) = temp_store(&dir).await;
+        let plan = query_plan(&store, CLAIM_SQL).await;
         let marks: Vec<&String> = plan
             .iter()
             .filter(|s| s.contains("retrain_marks"))
@@ -901,20 +898,8 @@ mod tests {
     #[tokio::test]
     async fn marking_a_run_reads_only_the_rows_it_added() {
         let dir = tempfile::tempdir().unwrap();
-        let url = format!("sqlite://{}", dir.path().join("t.db").display());
-        let mut conn = direct_connection(&url).await.unwrap();
-        let plan: Vec<String> = sqlx::query(sqlx::AssertSqlSafe(format!(
-            "EXPLAIN QUERY PLAN {}",
-            feedback_batch::MARK_INSERTED_SQL
-        )))
-        .bind(1)
-        .bind(1)
-        .fetch_all(&mut conn)
-        .await
-        .unwrap()
-        .iter()
-        .map(|row| row.get::<String, _>(3))
-        .collect();
+        let (store, _writer) = temp_store(&dir).await;
+        let plan = query_plan(&store, feedback_batch::MARK_INSERTED_SQL).await;
         assert!(
             plan.iter()
                 .any(|s| s == "SEARCH feedback USING INTEGER PRIMARY KEY (rowid>?)"),
