@@ -17,8 +17,8 @@ use tokio::sync::oneshot;
 /// process that serves requests too. A worker-only process keeps the normal priority: there
 /// training competes only with its own database work, and renicing cost it a fifth of its
 /// throughput (`perf.sh retrain`). 19 rather than 10: with a continual retrain beside full
-/// decision load, decisions ran 10–15 % faster (`perf.sh mixed`), and with no other load the
-/// retrain figure does not change.
+/// decision load, decisions ran 10–15 % faster (`perf.sh mixed`); on an idle core a thread
+/// at nice 19 still runs flat out.
 pub const TRAINING_NICE: i32 = 19;
 
 type Job = Box<dyn FnOnce() + Send>;

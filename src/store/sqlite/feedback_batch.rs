@@ -47,7 +47,9 @@ pub enum Ended {
 
 /// Opens the batch's transaction, appends `run` in order and marks its users for retraining.
 /// With `last`, nothing else follows in the batch and the run's script commits.
-/// On an error the transaction may be left open: the caller rolls it back.
+/// On an error the transaction may be left open: the caller rolls it back. With `last`, an
+/// error telling refused events apart comes after the commit: the batch is answered 503 though
+/// stored, and a retry of any of its events is a duplicate, not a second copy.
 pub async fn append_run(
     conn: &mut SqliteConnection,
     run: &[&NewFeedback],
@@ -89,15 +91,22 @@ pub async fn append_run(
 /// SQLite's limit of bound values.
 const ROWS_PER_INSERT: usize = 1000;
 
-/// Marks the users of the rows the INSERT just before it added. Their seqs are the newest
-/// `changes()` ones, as the writer holds the write lock while it assigns them in order. A
-/// mark covers the user's newest seq: a retrain that loads the user's events up to it has
+/// Notes the newest feedback seq before the run's INSERTs, in a table of the writer's
+/// connection only (TEMP). `changes()` cannot stand in for it: a row refused by ON CONFLICT
+/// still uses up a seq, so the run's rows are not the newest `changes()` seqs.
+pub(super) const RUN_START_SQL: &str =
+    "CREATE TEMP TABLE IF NOT EXISTS run_start (seq INTEGER NOT NULL);
+     DELETE FROM temp.run_start;
+     INSERT INTO temp.run_start SELECT COALESCE(MAX(seq), 0) FROM main.feedback;";
+
+/// Marks the users of the rows the run added, those above the seq [`RUN_START_SQL`] noted.
+/// A mark covers the user's newest seq: a retrain that loads the user's events up to it has
 /// seen all of them. Bind the run's newest receipt time, in ms, twice (first and last).
 /// MATERIALIZED keeps SQLite from grouping by walking the whole (user_id, event_id) index.
 pub(super) const MARK_INSERTED_SQL: &str =
     "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq)
-         WITH added(user_id, seq) AS MATERIALIZED (SELECT user_id, seq FROM feedback
-             WHERE seq > (SELECT MAX(seq) FROM feedback) - changes())
+         WITH added(user_id, seq) AS MATERIALIZED (SELECT user_id, seq FROM main.feedback
+             WHERE seq > (SELECT seq FROM temp.run_start))
          SELECT user_id, ?, ?, MAX(seq) FROM added WHERE true GROUP BY user_id
          ON CONFLICT (user_id) DO UPDATE SET last_ms = excluded.last_ms,
              last_seq = MAX(last_seq, excluded.last_seq);";
@@ -122,6 +131,7 @@ async fn write_run(
         .unwrap_or_default();
     let mut sql = String::from("BEGIN IMMEDIATE;");
     sql.push_str(CREATE_USERS_SQL);
+    sql.push_str(RUN_START_SQL);
     for chunk in run.chunks(ROWS_PER_INSERT) {
         sql.push_str(
             "INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m, rear_gap_m,
@@ -130,8 +140,8 @@ async fn write_run(
         );
         sql.push_str(&vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "));
         sql.push_str(" ON CONFLICT DO NOTHING RETURNING user_id, event_id, fingerprint;");
-        sql.push_str(MARK_INSERTED_SQL);
     }
+    sql.push_str(MARK_INSERTED_SQL);
     if commit {
         sql.push_str("COMMIT;");
     }
@@ -160,8 +170,8 @@ async fn write_run(
                 .bind(f.received_at.to_rfc3339())
                 .bind(&f.fingerprint[..]);
         }
-        q = q.bind(newest_ms).bind(newest_ms);
     }
+    q = q.bind(newest_ms).bind(newest_ms);
     let mut inserted = HashMap::with_capacity(run.len());
     for row in q.fetch_all(&mut *conn).await? {
         inserted.insert(

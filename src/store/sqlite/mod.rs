@@ -127,6 +127,8 @@ impl SqliteStore {
         let conn = opts
             .clone()
             .pragma("wal_autocheckpoint", WRITER_CHECKPOINT_PAGES.to_string())
+            // The feedback run's scratch table (`temp.run_start`) stays in memory.
+            .pragma("temp_store", "memory")
             .connect()
             .await?;
         let pool = SqlitePoolOptions::new()
@@ -706,10 +708,16 @@ mod tests {
             .unwrap()
     }
 
-    /// The steps of `sql`'s query plan (its parameters unbound, so NULL).
-    async fn query_plan(store: &SqliteStore, sql: &str) -> Vec<String> {
+    /// The steps of `sql`'s query plan (its parameters unbound, so NULL), on one of the
+    /// store's connections after `setup`.
+    async fn query_plan(store: &SqliteStore, setup: &str, sql: &str) -> Vec<String> {
+        let mut conn = store.pool.acquire().await.unwrap();
+        sqlx::raw_sql(sqlx::AssertSqlSafe(setup))
+            .execute(&mut *conn)
+            .await
+            .unwrap();
         sqlx::query(sqlx::AssertSqlSafe(format!("EXPLAIN QUERY PLAN {sql}")))
-            .fetch_all(&store.pool)
+            .fetch_all(&mut *conn)
             .await
             .unwrap()
             .iter()
@@ -791,7 +799,7 @@ mod tests {
     async fn the_claim_plan_reads_no_whole_table() {
         let dir = tempfile::tempdir().unwrap();
         let (store, _writer) = temp_store(&dir).await;
-        let plan = query_plan(&store, CLAIM_SQL).await;
+        let plan = query_plan(&store, "", CLAIM_SQL).await;
         let marks: Vec<&String> = plan
             .iter()
             .filter(|s| s.contains("retrain_marks"))
@@ -873,7 +881,12 @@ mod tests {
             .execute(&mut conn)
             .await
             .unwrap();
-        let run = [event("a", "e1", 50), event("c", "e1", 60)];
+        // The refused retry between two new events uses up a seq of its own.
+        let run = [
+            event("c", "e1", 50),
+            event("a", "e1", 10),
+            event("d", "e1", 60),
+        ];
         let refs: Vec<&NewFeedback> = run.iter().collect();
         let (outcomes, ended) = feedback_batch::append_run(&mut conn, &refs, false)
             .await
@@ -881,17 +894,23 @@ mod tests {
         assert_eq!(ended, feedback_batch::Ended::Open);
         sqlx::query("COMMIT").execute(&mut conn).await.unwrap();
         let got: Vec<String> = outcomes.iter().map(outcome).collect();
-        assert_eq!(got, ["duplicate a/e1", "created c/e1"]);
-        let marked: Vec<(String,)> = sqlx::query_as("SELECT user_id FROM retrain_marks")
-            .fetch_all(&mut conn)
-            .await
-            .unwrap();
-        assert_eq!(marked, [("c".into(),)]);
+        assert_eq!(got, ["created c/e1", "duplicate a/e1", "created d/e1"]);
+        let marked: Vec<(String,)> =
+            sqlx::query_as("SELECT user_id FROM retrain_marks ORDER BY user_id")
+                .fetch_all(&mut conn)
+                .await
+                .unwrap();
+        assert_eq!(marked, [("c".into(),), ("d".into(),)]);
         let c: (i64,) = sqlx::query_as("SELECT incarnation FROM users WHERE user_id = 'c'")
             .fetch_one(&mut conn)
             .await
             .unwrap();
         assert_eq!(c.0, 3);
+        let d: (i64,) = sqlx::query_as("SELECT incarnation FROM users WHERE user_id = 'd'")
+            .fetch_one(&mut conn)
+            .await
+            .unwrap();
+        assert_eq!(d.0, 4);
     }
 
     /// The mark statement must read only the rows the run just added, not walk an index.
@@ -899,10 +918,15 @@ mod tests {
     async fn marking_a_run_reads_only_the_rows_it_added() {
         let dir = tempfile::tempdir().unwrap();
         let (store, _writer) = temp_store(&dir).await;
-        let plan = query_plan(&store, feedback_batch::MARK_INSERTED_SQL).await;
+        let plan = query_plan(
+            &store,
+            feedback_batch::RUN_START_SQL,
+            feedback_batch::MARK_INSERTED_SQL,
+        )
+        .await;
         assert!(
             plan.iter()
-                .any(|s| s == "SEARCH feedback USING INTEGER PRIMARY KEY (rowid>?)"),
+                .any(|s| s == "SEARCH main.feedback USING INTEGER PRIMARY KEY (rowid>?)"),
             "{plan:#?}"
         );
         assert!(

@@ -185,9 +185,9 @@ type Applied = (Done, Vec<Change>);
 
 /// Runs the batch in one transaction. The feedback appends go first, as one run, whatever
 /// their place in the queue: they are concurrent requests, so any order among them and the
-/// other operations is one a client could have seen, and one run costs two round trips to
+/// other operations is one a client could have seen, and one run costs one round trip to
 /// SQLite's thread however many appends it carries. Each round trip waits for that thread to
-/// be scheduled, so the transaction's BEGIN and COMMIT ride along in the run's own scripts.
+/// be scheduled, so the transaction's BEGIN and COMMIT ride along in the run's script.
 async fn commit_batch(
     conn: &mut SqliteConnection,
     batch: &mut [Request],
