@@ -9,7 +9,7 @@
 //! The outcome is the same as appending the events one after another: a later event in the
 //! run sees the earlier ones, because SQLite inserts a multi-row VALUES list row by row.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use sqlx::{Row, SqliteConnection};
 
@@ -118,12 +118,15 @@ async fn write_run(
     run: &[&NewFeedback],
     commit: bool,
 ) -> Result<HashMap<Key, Vec<u8>>, StoreError> {
-    let mut users: Vec<&str> = Vec::with_capacity(run.len());
-    for f in run {
-        if !users.contains(&f.user_id.as_str()) {
-            users.push(f.user_id.as_str());
-        }
-    }
+    let Some(first) = run.first() else {
+        return Err(StoreError::Corrupt("an empty feedback run".into()));
+    };
+    let mut seen = HashSet::with_capacity(run.len());
+    let users: Vec<&str> = run
+        .iter()
+        .map(|f| f.user_id.as_str())
+        .filter(|u| seen.insert(*u))
+        .collect();
     let newest_ms = run
         .iter()
         .map(|f| f.received_at.unix_ms())
@@ -146,7 +149,7 @@ async fn write_run(
         sql.push_str("COMMIT;");
     }
 
-    let new = NewUsers::new(&users, &run[0].received_at);
+    let new = NewUsers::new(&users, &first.received_at);
     let mut q = sqlx::query(sqlx::AssertSqlSafe(sql))
         .bind(new.created_at)
         .bind(new.users.clone())
