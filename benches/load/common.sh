@@ -5,7 +5,8 @@ load_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
 bin="$load_root/target/release/tactician"
 work=$(mktemp -d)
 pids=()
-cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null; wait "$p" 2>/dev/null; done; rm -rf "$work"; }
+# A server already stopped by its benchmark is not an error: kill and wait may fail.
+cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done; rm -rf "$work"; }
 trap cleanup EXIT
 
 build_release() {
