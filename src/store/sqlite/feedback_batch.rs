@@ -152,7 +152,6 @@ async fn write_run(
     let new = NewUsers::new(&users, &first.received_at);
     let mut q = sqlx::query(sqlx::AssertSqlSafe(sql))
         .bind(new.created_at)
-        .bind(new.users.clone())
         .bind(new.users);
     for chunk in run.chunks(ROWS_PER_INSERT) {
         for f in chunk {

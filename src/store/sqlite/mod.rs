@@ -357,11 +357,11 @@ impl Store for SqliteStore {
     async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError> {
         let mut tx = self.pool.begin().await?;
         let state = sqlx::query(
-            "SELECT s.active_version, s.latest_version, s.verdict, s.reasons, s.consistency_ratio,
-                    s.evaluated_at,
-                    (SELECT COUNT(*) FROM feedback f WHERE f.user_id = s.user_id) AS feedback_events,
-                    EXISTS (SELECT 1 FROM retrain_marks m WHERE m.user_id = s.user_id) AS pending
-             FROM user_state s WHERE s.user_id = ?",
+            "SELECT s.active_version, COALESCE(s.latest_version, 0) AS latest_version, s.verdict,
+                    s.reasons, s.consistency_ratio, s.evaluated_at,
+                    (SELECT COUNT(*) FROM feedback f WHERE f.user_id = u.user_id) AS feedback_events,
+                    EXISTS (SELECT 1 FROM retrain_marks m WHERE m.user_id = u.user_id) AS pending
+             FROM users u LEFT JOIN user_state s USING (user_id) WHERE u.user_id = ?",
         )
         .bind(user.as_str())
         .fetch_optional(&mut *tx)
@@ -443,13 +443,13 @@ impl Store for SqliteStore {
         limit: u32,
     ) -> Result<Vec<UserSummaryRow>, StoreError> {
         let rows = sqlx::query(
-            "SELECT s.user_id, s.verdict, s.reasons, s.consistency_ratio, s.evaluated_at,
-                    (SELECT COUNT(*) FROM feedback f WHERE f.user_id = s.user_id) AS feedback_events,
+            "SELECT u.user_id, s.verdict, s.reasons, s.consistency_ratio, s.evaluated_at,
+                    (SELECT COUNT(*) FROM feedback f WHERE f.user_id = u.user_id) AS feedback_events,
                     v.version, v.trained_at, v.published, v.verdict AS v_verdict, v.reasons AS v_reasons,
                     v.feedback_events AS v_events, v.consistency_ratio AS v_ratio, v.policy, v.report
-             FROM user_state s
-             LEFT JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
-             WHERE s.user_id > ? ORDER BY s.user_id LIMIT ?",
+             FROM users u LEFT JOIN user_state s USING (user_id)
+             LEFT JOIN model_versions v ON v.user_id = u.user_id AND v.version = s.active_version
+             WHERE u.user_id > ? ORDER BY u.user_id LIMIT ?",
         )
         .bind(after.map_or("", UserId::as_str))
         .bind(i64::from(limit))
@@ -933,5 +933,32 @@ mod tests {
             !plan.iter().any(|s| s.starts_with("SCAN feedback")),
             "{plan:#?}"
         );
+    }
+
+    /// A user's state row comes with its first gate run; before it, the user is listed and
+    /// described from the users table alone.
+    #[tokio::test]
+    async fn a_user_without_a_gate_run_yet_is_listed_and_described() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _writer) = temp_store(&dir).await;
+        store.append_feedback(event("u1", "e1", 10)).await.unwrap();
+        let user = UserId::parse("u1").unwrap();
+        let model = store
+            .user_model(&user)
+            .await
+            .unwrap()
+            .expect("the user exists");
+        assert_eq!(model.feedback_events, 1);
+        assert!(model.pending_retrain);
+        assert_eq!(model.gate, None);
+        assert_eq!(model.active, None);
+        assert_eq!(model.latest, None);
+        let listed = store.users(None, 10).await.unwrap();
+        assert_eq!(listed.len(), 1);
+        assert_eq!(listed[0].user_id, user);
+        assert_eq!(listed[0].feedback_events, 1);
+        assert_eq!(listed[0].gate, None);
+        let unknown = UserId::parse("nobody").unwrap();
+        assert!(store.user_model(&unknown).await.unwrap().is_none());
     }
 }

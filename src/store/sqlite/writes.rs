@@ -20,19 +20,20 @@ pub type WriteResult<T> = Result<T, StoreError>;
 /// Versions kept per user (the active one is kept regardless).
 const VERSIONS_KEPT: i64 = 50;
 
-/// Creates the users of a JSON list that do not exist yet, each with its state row and the
-/// next incarnation: the k-th new user (from 1, in list order) gets the stored counter + k,
-/// and the counter moves on to the newest incarnation. Bind [`NewUsers`]' values: creation
-/// time, then the list twice.
+/// Creates the users of a JSON list that do not exist yet, each with the next incarnation:
+/// the k-th new user (from 1, in list order) gets the stored counter + k, and the counter
+/// moves on to the newest incarnation. Bind [`NewUsers`]' values: creation time, the list.
+///
+/// A user's `user_state` row is written by its first gate run (or import), not here: for a
+/// new user's first event it would be one more random B-tree leaf in the commit (measured:
+/// +10–20 % feedback events/s without it). Readers join it with LEFT JOIN.
 pub const CREATE_USERS_SQL: &str = "INSERT INTO users (user_id, incarnation, created_at)
          SELECT j.value, COALESCE((SELECT value FROM meta WHERE key = 'incarnation'), 0)
                     + row_number() OVER (ORDER BY j.key), ?
          FROM json_each(?) j WHERE NOT EXISTS (SELECT 1 FROM users u WHERE u.user_id = j.value);
      INSERT INTO meta (key, value)
          SELECT 'incarnation', COALESCE(MAX(incarnation), 0) FROM users WHERE true
-         ON CONFLICT (key) DO UPDATE SET value = MAX(value, excluded.value);
-     INSERT INTO user_state (user_id) SELECT value FROM json_each(?) WHERE true
-         ON CONFLICT (user_id) DO NOTHING;";
+         ON CONFLICT (key) DO UPDATE SET value = MAX(value, excluded.value);";
 
 /// The values [`CREATE_USERS_SQL`] binds.
 pub struct NewUsers {
@@ -59,7 +60,6 @@ async fn ensure_user(
     let new = NewUsers::new(&[user.as_str()], now);
     sqlx::query(CREATE_USERS_SQL)
         .bind(new.created_at)
-        .bind(new.users.clone())
         .bind(new.users)
         .execute(&mut *conn)
         .await?;
@@ -168,7 +168,7 @@ pub async fn record_gate(
 ) -> WriteResult<(GateRecorded, Vec<Change>)> {
     let user = r.job.user_id.as_str();
     let state = sqlx::query(
-        "SELECT s.latest_version FROM users u JOIN user_state s USING (user_id)
+        "SELECT COALESCE(s.latest_version, 0) FROM users u LEFT JOIN user_state s USING (user_id)
          WHERE u.user_id = ? AND u.incarnation = ?",
     )
     .bind(user)
@@ -213,14 +213,21 @@ pub async fn record_gate(
         }
     }
     let published_version = version.filter(|_| passed);
+    // The first gate run creates the state row. A version is the latest + 1, so the larger
+    // of the two is the new latest whether or not this run trained a candidate.
     sqlx::query(
-        "UPDATE user_state SET
-             active_version = COALESCE(?, active_version),
-             latest_version = COALESCE(?, latest_version),
-             verdict = ?, reasons = ?, gate_passed = ?, contributes = ?,
-             consistency_ratio = ?, trained_through = ?, evaluated_at = ?
-         WHERE user_id = ?",
+        "INSERT INTO user_state (user_id, active_version, latest_version, verdict, reasons,
+             gate_passed, contributes, consistency_ratio, trained_through, evaluated_at)
+         VALUES (?, ?, COALESCE(?, 0), ?, ?, ?, ?, ?, ?, ?)
+         ON CONFLICT (user_id) DO UPDATE SET
+             active_version = COALESCE(excluded.active_version, active_version),
+             latest_version = MAX(latest_version, excluded.latest_version),
+             verdict = excluded.verdict, reasons = excluded.reasons,
+             gate_passed = excluded.gate_passed, contributes = excluded.contributes,
+             consistency_ratio = excluded.consistency_ratio,
+             trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at",
     )
+    .bind(user)
     .bind(published_version)
     .bind(version)
     .bind(rows::verdict_name(r.verdict))
@@ -230,7 +237,6 @@ pub async fn record_gate(
     .bind(r.consistency_ratio)
     .bind(r.job.covered_seq)
     .bind(r.evaluated_at.to_rfc3339())
-    .bind(user)
     .execute(&mut *conn)
     .await?;
     if let Some(v) = version {
@@ -410,13 +416,17 @@ pub async fn import_user(
         .execute(&mut *conn)
         .await?;
         sqlx::query(
-            "UPDATE user_state SET active_version = 1, latest_version = MAX(latest_version, 1),
-                 verdict = 'passed', reasons = '[\"imported\"]', gate_passed = 1,
-                 trained_through = ?, evaluated_at = ? WHERE user_id = ?",
+            "INSERT INTO user_state (user_id, active_version, latest_version, verdict, reasons,
+                 gate_passed, trained_through, evaluated_at)
+             VALUES (?, 1, 1, 'passed', '[\"imported\"]', 1, ?, ?)
+             ON CONFLICT (user_id) DO UPDATE SET active_version = 1,
+                 latest_version = MAX(latest_version, 1), verdict = 'passed',
+                 reasons = '[\"imported\"]', gate_passed = 1,
+                 trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at",
         )
+        .bind(u.user_id.as_str())
         .bind(last_seq)
         .bind(&at)
-        .bind(u.user_id.as_str())
         .execute(&mut *conn)
         .await?;
         changes.push(Change::Published {
