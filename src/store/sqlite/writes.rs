@@ -26,7 +26,7 @@ const VERSIONS_KEPT: i64 = 50;
 ///
 /// A user's `user_state` row is written by its first gate run (or import), not here: for a
 /// new user's first event it would be one more random B-tree leaf in the commit (measured:
-/// +10–20 % feedback events/s without it). Readers join it with LEFT JOIN.
+/// +6–8 % feedback events/s without it). Readers join it with LEFT JOIN.
 pub const CREATE_USERS_SQL: &str = "INSERT INTO users (user_id, incarnation, created_at)
          SELECT j.value, COALESCE((SELECT value FROM meta WHERE key = 'incarnation'), 0)
                     + row_number() OVER (ORDER BY j.key), ?
