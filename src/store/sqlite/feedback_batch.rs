@@ -36,15 +36,6 @@ fn stored(f: &NewFeedback) -> StoredFeedback {
     }
 }
 
-/// Whether the batch's transaction is still open after the run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Ended {
-    /// The caller commits it.
-    Open,
-    /// The run's script committed it.
-    Committed,
-}
-
 /// Opens the batch's transaction, appends `run` in order and marks its users for retraining.
 /// With `last`, nothing else follows in the batch and the run's script commits.
 /// On an error the transaction may be left open: the caller rolls it back. With `last`, an
@@ -54,7 +45,7 @@ pub async fn append_run(
     conn: &mut SqliteConnection,
     run: &[&NewFeedback],
     last: bool,
-) -> Result<(Vec<Appended<StoredFeedback>>, Ended), StoreError> {
+) -> Result<Vec<Appended<StoredFeedback>>, StoreError> {
     let mut inserted = write_run(conn, run, last).await?;
     // The row that went in for a key is the first of the run's events with that key and
     // those fields; a later identical event is a duplicate of it.
@@ -83,8 +74,7 @@ pub async fn append_run(
             *o = Some(known.refusal(f)?);
         }
     }
-    let ended = if last { Ended::Committed } else { Ended::Open };
-    Ok((outcomes.into_iter().flatten().collect(), ended))
+    Ok(outcomes.into_iter().flatten().collect())
 }
 
 /// Feedback rows in one multi-row INSERT: 14 values a row, 1 000 rows stay far below

@@ -844,10 +844,11 @@ mod tests {
             other_fields,
         ];
         let refs: Vec<&NewFeedback> = run.iter().collect();
-        let (outcomes, ended) = feedback_batch::append_run(&mut conn, &refs, true)
+        let outcomes = feedback_batch::append_run(&mut conn, &refs, true)
             .await
             .unwrap();
-        assert_eq!(ended, feedback_batch::Ended::Committed);
+        // The last run of a batch committed: no transaction is left to commit.
+        assert!(sqlx::query("COMMIT").execute(&mut conn).await.is_err());
         let got: Vec<String> = outcomes.iter().map(outcome).collect();
         assert_eq!(
             got,
@@ -888,10 +889,9 @@ mod tests {
             event("d", "e1", 60),
         ];
         let refs: Vec<&NewFeedback> = run.iter().collect();
-        let (outcomes, ended) = feedback_batch::append_run(&mut conn, &refs, false)
+        let outcomes = feedback_batch::append_run(&mut conn, &refs, false)
             .await
             .unwrap();
-        assert_eq!(ended, feedback_batch::Ended::Open);
         sqlx::query("COMMIT").execute(&mut conn).await.unwrap();
         let got: Vec<String> = outcomes.iter().map(outcome).collect();
         assert_eq!(got, ["created c/e1", "duplicate a/e1", "created d/e1"]);
@@ -901,16 +901,13 @@ mod tests {
                 .await
                 .unwrap();
         assert_eq!(marked, [("c".into(),), ("d".into(),)]);
-        let c: (i64,) = sqlx::query_as("SELECT incarnation FROM users WHERE user_id = 'c'")
-            .fetch_one(&mut conn)
-            .await
-            .unwrap();
-        assert_eq!(c.0, 3);
-        let d: (i64,) = sqlx::query_as("SELECT incarnation FROM users WHERE user_id = 'd'")
-            .fetch_one(&mut conn)
-            .await
-            .unwrap();
-        assert_eq!(d.0, 4);
+        let new: Vec<(String, i64)> = sqlx::query_as(
+            "SELECT user_id, incarnation FROM users WHERE user_id IN ('c', 'd') ORDER BY user_id",
+        )
+        .fetch_all(&mut conn)
+        .await
+        .unwrap();
+        assert_eq!(new, [("c".into(), 3), ("d".into(), 4)]);
     }
 
     /// The mark statement must read only the rows the run just added, not walk an index.

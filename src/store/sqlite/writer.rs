@@ -208,7 +208,8 @@ async fn apply_batch(
         (0..batch.len()).partition(|&i| matches!(batch[i].op, Op::Feedback(_)));
     let mut results: Vec<Option<Applied>> = Vec::new();
     results.resize_with(batch.len(), || None);
-    let mut open = true;
+    // With nothing after it, the feedback run's own script commits.
+    let committed = !feedback.is_empty() && others.is_empty();
     if feedback.is_empty() {
         sqlx::query("BEGIN IMMEDIATE").execute(&mut *conn).await?;
     } else {
@@ -219,8 +220,7 @@ async fn apply_batch(
                 _ => None,
             })
             .collect();
-        let (outcomes, ended) = feedback_batch::append_run(conn, &run, others.is_empty()).await?;
-        open = ended == feedback_batch::Ended::Open;
+        let outcomes = feedback_batch::append_run(conn, &run, others.is_empty()).await?;
         for (&i, outcome) in feedback.iter().zip(outcomes) {
             results[i] = Some((Done::Feedback(outcome), Vec::new()));
         }
@@ -228,7 +228,7 @@ async fn apply_batch(
     for &i in &others {
         results[i] = Some(apply(conn, &batch[i].op).await?);
     }
-    if open {
+    if !committed {
         sqlx::query("COMMIT").execute(&mut *conn).await?;
     }
     results
