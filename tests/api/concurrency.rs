@@ -50,3 +50,34 @@ async fn concurrent_writers_lose_nothing_and_duplicate_nothing() {
         assert_eq!(model["feedback_events"], n as i64, "{user}");
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_feedback_shares_commits() {
+    let app = std::sync::Arc::new(spawn_app().await);
+    let batches = app.metric("tactician_write_batch_size_count").await;
+    let writes = app.metric("tactician_write_batch_size_sum").await;
+    let tasks: Vec<_> = (0..48)
+        .map(|i| {
+            let app = std::sync::Arc::clone(&app);
+            tokio::spawn(async move {
+                let body =
+                    json!({"reward": 1, "context": ctx(50.0, 30.0, 90.0), "action": "lane_keep"});
+                app.feedback(&format!("sharer-{i}"), body).await.0
+            })
+        })
+        .collect();
+    for t in tasks {
+        assert_eq!(t.await.unwrap(), StatusCode::CREATED);
+    }
+    let batches = app.metric("tactician_write_batch_size_count").await - batches;
+    let writes = app.metric("tactician_write_batch_size_sum").await - writes;
+    assert!(
+        writes >= 48.0,
+        "every append went through the writer: {writes}"
+    );
+    // One commit per write would make the two equal.
+    assert!(
+        batches * 2.0 <= writes,
+        "{writes} writes in {batches} commits: concurrent writes should share commits"
+    );
+}

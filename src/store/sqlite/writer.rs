@@ -2,8 +2,8 @@
 //! waiting, runs them in one transaction, commits once, and only then answers each request.
 //!
 //! One writer means no "database is locked" between our own writers; one commit per batch
-//! means one fsync per batch, however many requests it carries. A batch less than half full
-//! waits up to a millisecond for more, so a steady trickle of writes shares commits too.
+//! means one fsync per batch, however many requests it carries. Commits start at least
+//! [`COMMIT_SPACING`] apart, so a steady trickle of writes shares commits too.
 
 use std::sync::Arc;
 
@@ -131,11 +131,10 @@ async fn run(
     on_batch: Arc<dyn Fn(usize) + Send + Sync>,
 ) {
     let mut batch = Vec::with_capacity(max_batch);
+    let mut last_commit = tokio::time::Instant::now();
     while rx.recv_many(&mut batch, max_batch).await > 0 {
-        // A batch at least half full came from a queue that fills by itself.
-        if batch.len() * 2 < max_batch {
-            linger(&mut rx, &mut batch, max_batch).await;
-        }
+        gather_until(&mut rx, &mut batch, max_batch, last_commit + COMMIT_SPACING).await;
+        last_commit = tokio::time::Instant::now();
         on_batch(batch.len());
         match commit_batch(&mut conn, &mut batch).await {
             Ok(results) => {
@@ -159,20 +158,27 @@ async fn run(
     let _ = conn.close().await;
 }
 
-/// How long a small batch waits for more writes before it commits. Every commit costs an
-/// fsync and the kernel's work behind it, whatever the batch's size; writes that trickle in
-/// (a steady feedback stream) would otherwise each pay for one. PostgreSQL's `commit_delay`
-/// does the same.
+/// The least time from one commit's start to the next one's, unless a batch fills first.
+/// Every commit costs an fsync and the kernel's work behind it, whatever the batch's size;
+/// writes that trickle in (a steady feedback stream) would otherwise each pay for one. A
+/// commit that took longer than this (the writer is busy) or a write after a quiet spell
+/// waits for nothing. PostgreSQL's `commit_delay` is the same idea, timed from the arrival.
 ///
-/// Measured with a steady 2 000 feedback events/s beside full decision load (`perf.sh
-/// mixed`): decisions at 0.82× of decisions alone with it, 0.71× without; a closed loop of 64
-/// feedback clients, which fills batches by itself, stays within noise (−3 %).
-const LINGER: std::time::Duration = std::time::Duration::from_millis(1);
+/// Measured: beside full decision load with a steady 2 000 feedback events/s (`perf.sh
+/// mixed`), decisions kept the same share as with the 1 ms wait from the first arrival that
+/// this replaced (0.72–0.78× vs 0.76–0.78×), and 0.71× with no wait at all; 64 feedback
+/// clients in a closed loop, whose commits take ≈5 ms, went 8 604 / 8 337 → 9 250 / 8 894
+/// events/s, because they no longer wait at all.
+const COMMIT_SPACING: std::time::Duration = std::time::Duration::from_millis(2);
 
-/// Lets a batch take the writes that arrive within [`LINGER`], up to `max_batch`.
-async fn linger(rx: &mut mpsc::Receiver<Request>, batch: &mut Vec<Request>, max_batch: usize) {
-    let deadline = tokio::time::Instant::now() + LINGER;
-    while batch.len() < max_batch {
+/// Adds the writes that arrive before `deadline` to `batch`, up to `max_batch`.
+async fn gather_until(
+    rx: &mut mpsc::Receiver<Request>,
+    batch: &mut Vec<Request>,
+    max_batch: usize,
+    deadline: tokio::time::Instant,
+) {
+    while batch.len() < max_batch && tokio::time::Instant::now() < deadline {
         let room = max_batch - batch.len();
         match tokio::time::timeout_at(deadline, rx.recv_many(batch, room)).await {
             Ok(0) | Err(_) => return,
