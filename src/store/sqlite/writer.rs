@@ -131,10 +131,16 @@ async fn run(
     on_batch: Arc<dyn Fn(usize) + Send + Sync>,
 ) {
     let mut batch = Vec::with_capacity(max_batch);
-    let mut last_commit = tokio::time::Instant::now();
+    let mut last_commit_start = tokio::time::Instant::now();
     while rx.recv_many(&mut batch, max_batch).await > 0 {
-        gather_until(&mut rx, &mut batch, max_batch, last_commit + COMMIT_SPACING).await;
-        last_commit = tokio::time::Instant::now();
+        gather_until(
+            &mut rx,
+            &mut batch,
+            max_batch,
+            last_commit_start + COMMIT_SPACING,
+        )
+        .await;
+        last_commit_start = tokio::time::Instant::now();
         on_batch(batch.len());
         match commit_batch(&mut conn, &mut batch).await {
             Ok(results) => {
