@@ -172,7 +172,7 @@ async fn run(
 ///
 /// Measured: beside full decision load with a steady 2 000 feedback events/s (`perf.sh
 /// mixed`), decisions kept the same share as with the 1 ms wait from the first arrival that
-/// this replaced (0.72–0.78× vs 0.76–0.78×), and 0.71× with no wait at all; 64 feedback
+/// this replaced (0.72–0.78× vs 0.76–0.78×), and 0.65–0.71× with no wait at all; 64 feedback
 /// clients in a closed loop, whose commits take ≈5 ms, went 8 604 / 8 337 → 9 250 / 8 894
 /// events/s, because they no longer wait at all.
 const COMMIT_SPACING: std::time::Duration = std::time::Duration::from_millis(2);
