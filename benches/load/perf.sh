@@ -22,15 +22,22 @@ export TOKEN="perf-admin-$(head -c 12 /dev/urandom | od -An -tx1 | tr -d ' \n')"
 lua="$load_root/benches/load"
 fixture="$load_root/target/bench/users-$USERS.db"
 
-median() { sort -g | awk '{a[NR] = $1} END {print (NR % 2) ? a[(NR + 1) / 2] : (a[NR / 2] + a[NR / 2 + 1]) / 2}'; }
+# median — of the numbers on stdin, one a line. Blank lines do not count: the lists below start
+# with a space, and counting the empty first entry made "the median of three" the mean of the
+# two smallest.
+median() { sort -g | awk 'NF { a[++n] = $1 } END { print (n % 2) ? a[(n + 1) / 2] : (a[n / 2] + a[n / 2 + 1]) / 2 }'; }
 
-# wrk_run URL SCRIPT [wrk args…] — prints "<requests/s> <p99 ms>"
+# wrk_run URL SCRIPT [wrk args…] — prints "<successful answers/s> <p99 ms>". Only 200 and 201
+# count: a run that got any other answer says so on stderr, so an error cannot pass for speed.
 wrk_run() {
     local url=$1 script=$2; shift 2
     wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency -s "$script" "$@" "$url" | awk '
-        /^Requests\/sec:/ { rps = $2 }
         /^ +99%/ { v = $2; if (v ~ /us$/) { sub(/us/, "", v); v /= 1000 } else if (v ~ /ms$/) { sub(/ms/, "", v) } else if (v ~ /s$/) { sub(/s/, "", v); v *= 1000 }; p99 = v }
-        END { printf "%s %s\n", rps, p99 }'
+        /^RESULT/ { for (i = 2; i <= NF; i++) { split($i, kv, "="); r[kv[1]] = kv[2] } }
+        END {
+            if (r["shed"] + r["other"] + r["errors"] > 0)
+                printf "WARNING: %d shed, %d other statuses, %d socket errors besides %d successes\n", r["shed"], r["other"], r["errors"], r["ok"] > "/dev/stderr"
+            printf "%.2f %s\n", r["ok"] / (r["duration_us"] / 1e6), p99 }'
 }
 
 ensure_fixture() {
@@ -66,6 +73,7 @@ start_subject() {
 }
 
 report() { # NAME BASE_RPS_LIST SUBJECT_RPS_LIST BASE_P99_LIST SUBJECT_P99_LIST
+    printf '%-10s rounds: baseline%s | subject%s | p99 ms: baseline%s | subject%s\n' "$1" "$2" "$3" "$4" "$5"
     local b s bp sp
     b=$(tr ' ' '\n' <<< "$2" | median); s=$(tr ' ' '\n' <<< "$3" | median)
     bp=$(tr ' ' '\n' <<< "$4" | median); sp=$(tr ' ' '\n' <<< "$5" | median)
@@ -91,7 +99,7 @@ bench_batch() {
     local single="" batched="" sp="" bp=""
     for _ in $(seq "$ROUNDS"); do
         read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); single+=" $r"; sp+=" $p"
-        read -r r p < <(QUERIES=100 wrk_run "http://$address" "$lua/batch.lua"); batched+=" $(awk -v r="$r" 'BEGIN {print r * 100}')"; bp+=" $p"
+        read -r r p < <(MODE=batch QUERIES=100 wrk_run "http://$address" "$lua/requests.lua"); batched+=" $(awk -v r="$r" 'BEGIN {print r * 100}')"; bp+=" $p"
     done
     report batch "$single" "$batched" "$sp" "$bp"
     echo "batch      (subject figures are decisions/s: 100 per request)"

@@ -1,9 +1,11 @@
--- wrk script: POST decisions (MODE=decisions) or feedback (MODE=feedback) for users drawn from
--- the whole population, with a bearer token, counting answers by status.
--- Environment: TOKEN (bearer), USERS (population size), MODE.
+-- wrk script: POST decisions (MODE=decisions), feedback (MODE=feedback) or decision batches of
+-- QUERIES queries (MODE=batch) for users drawn from the whole population, with a bearer
+-- token, counting answers by status (wrk's own Requests/sec counts every answer, errors too).
+-- Environment: TOKEN (bearer), USERS (population size), MODE, QUERIES (default 100).
 local token = os.getenv("TOKEN") or ""
 local users = tonumber(os.getenv("USERS") or "100000")
 local mode = os.getenv("MODE") or "decisions"
+local queries = tonumber(os.getenv("QUERIES") or "100")
 -- DELAY_MS: pause between a connection's requests, to hold a fixed rate (rate = connections × 1000 / DELAY_MS).
 local delay_ms = tonumber(os.getenv("DELAY_MS") or "0")
 local threads = {}
@@ -19,10 +21,25 @@ function init(args)
   math.randomseed(1000 + id)
 end
 
-function request()
-  local context = string.format(
-    '{"front_gap_m":%d,"rear_gap_m":%d,"rear_speed_kph":%d}',
+local function random_context()
+  return string.format('{"front_gap_m":%d,"rear_gap_m":%d,"rear_speed_kph":%d}',
     40 + math.random(0, 40), 10 + math.random(0, 50), 80 + math.random(0, 20))
+end
+
+local function post(path, body)
+  return wrk.format("POST", path,
+    { ["Content-Type"] = "application/json", ["Authorization"] = "Bearer " .. token }, body)
+end
+
+function request()
+  if mode == "batch" then
+    local items = {}
+    for i = 1, queries do
+      items[i] = string.format('{"user_id":"user-%d","context":%s}', math.random(users), random_context())
+    end
+    return post("/v1/decisions/batch", '{"queries":[' .. table.concat(items, ",") .. ']}')
+  end
+  local context = random_context()
   local body
   if mode == "feedback" then
     local action = math.random(2) == 1 and "lane_change" or "lane_keep"
@@ -30,8 +47,7 @@ function request()
   else
     body = '{"context":' .. context .. '}'
   end
-  return wrk.format("POST", "/v1/users/user-" .. math.random(users) .. "/" .. mode,
-    { ["Content-Type"] = "application/json", ["Authorization"] = "Bearer " .. token }, body)
+  return post("/v1/users/user-" .. math.random(users) .. "/" .. mode, body)
 end
 
 function delay()
