@@ -35,6 +35,7 @@ wrk_run() {
         /^ +99%/ { v = $2; if (v ~ /us$/) { sub(/us/, "", v); v /= 1000 } else if (v ~ /ms$/) { sub(/ms/, "", v) } else if (v ~ /s$/) { sub(/s/, "", v); v *= 1000 }; p99 = v }
         /^RESULT/ { for (i = 2; i <= NF; i++) { split($i, kv, "="); r[kv[1]] = kv[2] } }
         END {
+            if (!("ok" in r)) { print "wrk_run: wrk printed no RESULT line" > "/dev/stderr"; exit 1 }
             if (r["shed"] + r["other"] + r["errors"] > 0)
                 printf "WARNING: %d shed, %d other statuses, %d socket errors besides %d successes\n", r["shed"], r["other"], r["errors"], r["ok"] > "/dev/stderr"
             printf "%.2f %s\n", r["ok"] / (r["duration_us"] / 1e6), p99 }'
