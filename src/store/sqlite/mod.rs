@@ -910,6 +910,41 @@ mod tests {
         assert_eq!(new, [("c".into(), 3), ("d".into(), 4)]);
     }
 
+    /// Creating users who all exist already changes no row, the counter included: the
+    /// counter's page stays out of a commit that created nobody.
+    #[tokio::test]
+    async fn creating_only_existing_users_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite://{}", dir.path().join("t.db").display());
+        let mut conn = direct_connection(&url).await.unwrap();
+        let at = Timestamp::from_unix_ms(10);
+        let mut create = async |users: &[&str]| -> (i64, i64) {
+            let new = writes::NewUsers::new(users, &at);
+            sqlx::query(writes::CREATE_USERS_SQL)
+                .bind(new.created_at)
+                .bind(new.users)
+                .execute(&mut conn)
+                .await
+                .unwrap();
+            sqlx::query_as(
+                "SELECT total_changes(), (SELECT value FROM meta WHERE key = 'incarnation')",
+            )
+            .fetch_one(&mut conn)
+            .await
+            .unwrap()
+        };
+        let (after_first, counter) = create(&["a", "b"]).await;
+        assert_eq!(counter, 2);
+        let (after_again, counter) = create(&["b", "a"]).await;
+        assert_eq!((after_again, counter), (after_first, 2), "nothing changed");
+        let (after_new, counter) = create(&["a", "c"]).await;
+        assert_eq!(
+            (after_new, counter),
+            (after_first + 2, 3),
+            "c and the counter"
+        );
+    }
+
     /// The mark statement must read only the rows the run just added, not walk an index.
     #[tokio::test]
     async fn marking_a_run_reads_only_the_rows_it_added() {

@@ -23,6 +23,9 @@ const VERSIONS_KEPT: i64 = 50;
 /// Creates the users of a JSON list that do not exist yet, each with the next incarnation:
 /// the k-th new user (from 1, in list order) gets the stored counter + k, and the counter
 /// moves on to the newest incarnation. Bind [`NewUsers`]' values: creation time, the list.
+/// When every user exists already (`changes()` of the first statement is 0), the counter row
+/// is left alone: rewriting it unchanged would still dirty its page in the commit. HAVING, not
+/// WHERE: an aggregate over no rows still yields a row.
 ///
 /// A user's `user_state` row is written by its first gate run (or import), not here: for a
 /// new user's first event it would be one more random B-tree leaf in the commit (measured:
@@ -33,6 +36,7 @@ pub const CREATE_USERS_SQL: &str = "INSERT INTO users (user_id, incarnation, cre
          FROM json_each(?) j WHERE NOT EXISTS (SELECT 1 FROM users u WHERE u.user_id = j.value);
      INSERT INTO meta (key, value)
          SELECT 'incarnation', COALESCE(MAX(incarnation), 0) FROM users WHERE true
+         HAVING changes() > 0
          ON CONFLICT (key) DO UPDATE SET value = MAX(value, excluded.value);";
 
 /// The values [`CREATE_USERS_SQL`] binds.
