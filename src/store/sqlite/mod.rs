@@ -945,6 +945,23 @@ mod tests {
         );
     }
 
+    /// Every feedback batch may advance the counter, so its MAX must stay one index seek.
+    #[tokio::test]
+    async fn advancing_the_counter_reads_no_whole_table() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _writer) = temp_store(&dir).await;
+        let (_, advance) = writes::CREATE_USERS_SQL.split_once(';').unwrap();
+        let plan = query_plan(&store, "", advance).await;
+        assert!(
+            plan.iter().any(|s| s.starts_with("SEARCH users")),
+            "{plan:#?}"
+        );
+        assert!(
+            !plan.iter().any(|s| s.starts_with("SCAN users")),
+            "{plan:#?}"
+        );
+    }
+
     /// The mark statement must read only the rows the run just added, not walk an index.
     #[tokio::test]
     async fn marking_a_run_reads_only_the_rows_it_added() {

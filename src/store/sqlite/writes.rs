@@ -24,8 +24,9 @@ const VERSIONS_KEPT: i64 = 50;
 /// the k-th new user (from 1, in list order) gets the stored counter + k, and the counter
 /// moves on to the newest incarnation. Bind [`NewUsers`]' values: creation time, the list.
 /// When every user exists already (`changes()` of the first statement is 0), the counter row
-/// is left alone: rewriting it unchanged would still dirty its page in the commit. HAVING, not
-/// WHERE: an aggregate over no rows still yields a row.
+/// is left alone: rewriting it unchanged would still dirty its page in the commit. The MAX is
+/// a subquery so that it stays one index seek: `MAX(..) FROM users HAVING ..` scans every
+/// user (measured: feedback beside decision load fell from ≈2 180 to ≈1 750 events/s).
 ///
 /// A user's `user_state` row is written by its first gate run (or import), not here: for a
 /// new user's first event it would be one more random B-tree leaf in the commit (measured:
@@ -35,8 +36,8 @@ pub const CREATE_USERS_SQL: &str = "INSERT INTO users (user_id, incarnation, cre
                     + row_number() OVER (ORDER BY j.key), ?
          FROM json_each(?) j WHERE NOT EXISTS (SELECT 1 FROM users u WHERE u.user_id = j.value);
      INSERT INTO meta (key, value)
-         SELECT 'incarnation', COALESCE(MAX(incarnation), 0) FROM users WHERE true
-         HAVING changes() > 0
+         SELECT 'incarnation', COALESCE((SELECT MAX(incarnation) FROM users), 0)
+         WHERE changes() > 0
          ON CONFLICT (key) DO UPDATE SET value = MAX(value, excluded.value);";
 
 /// The values [`CREATE_USERS_SQL`] binds.
