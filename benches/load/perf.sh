@@ -132,10 +132,10 @@ bench_mixed() {
     local alone="" mixed="" ap="" mp=""
     for _ in $(seq "$ROUNDS"); do
         read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); alone+=" $r"; ap+=" $p"
-        # 52 connections, each pausing 18 ms after an answer (which takes ≈ 8 ms beside the
-        # decision load): about 2 000 feedback events/s over 200 users; the rate reached is
-        # printed.
-        MODE=feedback USERS=200 DELAY_MS=18 wrk -t1 -c52 -d"$((DURATION + 2))s" -s "$lua/requests.lua" "http://$address" > "$work/writer.out" &
+        # 2 000 feedback events/s over 200 users, paced on a schedule (requests.lua's RATE), so
+        # the rate does not depend on how fast the answers come; 64 connections carry it while
+        # answers take under 32 ms. The rate reached is printed.
+        MODE=feedback USERS=200 RATE=2000 wrk -t1 -c64 -d"$((DURATION + 2))s" -s "$lua/requests.lua" "http://$address" > "$work/writer.out" &
         local writer=$!
         sleep 1
         read -r r p < <(MODE=decisions wrk_run "http://$address" "$lua/requests.lua"); mixed+=" $r"; mp+=" $p"

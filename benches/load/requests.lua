@@ -6,8 +6,21 @@ local token = os.getenv("TOKEN") or ""
 local users = tonumber(os.getenv("USERS") or "100000")
 local mode = os.getenv("MODE") or "decisions"
 local queries = tonumber(os.getenv("QUERIES") or "100")
--- DELAY_MS: pause between a connection's requests, to hold a fixed rate (rate = connections × 1000 / DELAY_MS).
-local delay_ms = tonumber(os.getenv("DELAY_MS") or "0")
+-- RATE: requests a second per wrk thread, paced on a schedule rather than by a fixed pause, so
+-- the rate holds whatever the answers' latency (as long as the connections are enough to carry
+-- it). 0 (the default) sends as fast as answers come back.
+local rate = tonumber(os.getenv("RATE") or "0")
+local ffi = require("ffi")
+ffi.cdef[[
+  typedef struct { long tv_sec; long tv_nsec; } pace_timespec;
+  int clock_gettime(int clock, pace_timespec *t);
+]]
+local clock = ffi.new("pace_timespec")
+local function now_ms()
+  ffi.C.clock_gettime(1, clock) -- CLOCK_MONOTONIC
+  return tonumber(clock.tv_sec) * 1000 + tonumber(clock.tv_nsec) / 1e6
+end
+local next_slot = nil
 local threads = {}
 
 ok, shed, other = 0, 0, 0
@@ -50,8 +63,19 @@ function request()
   return post("/v1/users/user-" .. math.random(users) .. "/" .. mode, body)
 end
 
-function delay()
-  return delay_ms
+-- The wait until this thread's next slot. A thread that fell behind catches up at once, but
+-- banks no more than a second of missed slots. Defined only with a RATE: wrk puts every
+-- request of a script with delay() through a timer, which costs it CPU on the same cores as
+-- the server.
+if rate > 0 then
+  function delay()
+    local now = now_ms()
+    if next_slot == nil or next_slot < now - 1000 then next_slot = now end
+    next_slot = next_slot + 1000 / rate
+    local wait = next_slot - now
+    if wait <= 0 then return 0 end
+    return math.floor(wait + 0.5)
+  end
 end
 
 function response(status, headers, body)
