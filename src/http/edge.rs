@@ -84,10 +84,35 @@ pub async fn guard(State(edge): State<Edge>, request: Request, next: Next) -> Re
             }
         },
     };
+    count(&edge.app, method, route, &response, started);
+    response
+}
+
+/// The label of requests that matched no route, in metrics.
+pub const UNMATCHED: &str = "unmatched";
+
+/// Counts and times a request that no route's guard saw: an unknown route (`route` is
+/// [`UNMATCHED`]) or a method the route does not have.
+pub fn count_unguarded(
+    app: &AppState,
+    method: &Method,
+    route: &'static str,
+    response: &Response,
+    started: Instant,
+) {
+    count(app, static_method(method), route, response, started);
+}
+
+fn count(
+    app: &AppState,
+    method: &'static str,
+    route: &'static str,
+    response: &Response,
+    started: Instant,
+) {
     let status = response.status().as_u16();
     let elapsed = started.elapsed();
-    edge.app
-        .metrics
+    app.metrics
         .record_request(method, route, status, elapsed.as_secs_f64());
     tracing::debug!(
         method,
@@ -96,7 +121,6 @@ pub async fn guard(State(edge): State<Edge>, request: Request, next: Next) -> Re
         micros = elapsed.as_micros() as u64,
         "request"
     );
-    response
 }
 
 fn static_method(method: &Method) -> &'static str {

@@ -21,10 +21,10 @@ pub mod parse;
 pub mod tokens;
 pub mod users;
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use axum::Router;
-use axum::extract::Request;
+use axum::extract::{Request, State};
 use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware;
 use axum::response::Response;
@@ -197,10 +197,12 @@ pub fn router(state: AppState, settings: &EdgeSettings) -> Router {
         .into_iter()
         .fold(Router::new(), |api, (template, methods)| {
             let guard = middleware::from_fn_with_state(edge.at(template), edge::guard);
+            let methods = methods.fallback(move |State(state): State<AppState>, request| {
+                method_not_allowed(state, request, template)
+            });
             api.route(template, methods.route_layer(guard))
         })
-        .fallback(not_found)
-        .method_not_allowed_fallback(method_not_allowed);
+        .fallback(not_found);
     let api = match cors(&settings.cors_allowed_origins) {
         Some(cors) => api.layer(cors),
         None => api,
@@ -222,19 +224,33 @@ fn cors(origins: &[String]) -> Option<CorsLayer> {
     })
 }
 
-async fn not_found(request: Request) -> Response {
-    problem_response(
+/// Counted in metrics under the route [`edge::UNMATCHED`].
+async fn not_found(State(state): State<AppState>, request: Request) -> Response {
+    let started = Instant::now();
+    let response = problem_response(
         StatusCode::NOT_FOUND,
         format!("no route for {} {}", request.method(), request.uri().path()),
         None,
-    )
+    );
+    edge::count_unguarded(
+        &state,
+        request.method(),
+        edge::UNMATCHED,
+        &response,
+        started,
+    );
+    response
 }
 
-/// The router adds the `Allow` header.
-async fn method_not_allowed() -> Response {
-    problem_response(
+/// A method `route` does not have; the router adds the `Allow` header. Counted in metrics
+/// under the route's template.
+async fn method_not_allowed(state: AppState, request: Request, route: &'static str) -> Response {
+    let started = Instant::now();
+    let response = problem_response(
         StatusCode::METHOD_NOT_ALLOWED,
         "this method is not allowed on this route".into(),
         None,
-    )
+    );
+    edge::count_unguarded(&state, request.method(), route, &response, started);
+    response
 }

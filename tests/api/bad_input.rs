@@ -328,3 +328,26 @@ async fn a_wrong_method_is_a_405_problem_that_names_the_allowed_ones() {
     assert!(allow.contains("GET") && allow.contains("POST"), "{allow}");
     assert_eq!(r.headers()["content-type"], "application/problem+json");
 }
+
+#[tokio::test]
+async fn unknown_routes_and_wrong_methods_are_counted_in_metrics() {
+    let app = spawn_app().await;
+    let requests = |labels: &'static str| {
+        app.metric_with("tactician_http_request_duration_seconds_count", labels)
+    };
+    assert_eq!(requests(r#"status="404""#).await, 0.0);
+    for _ in 0..2 {
+        let (status, _) = app.get("/v1/nothing-here").await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+    }
+    let r = app.client.put(app.url("/v1/tokens")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
+    assert_eq!(
+        requests(r#"method="GET",route="unmatched",status="404""#).await,
+        2.0
+    );
+    assert_eq!(
+        requests(r#"method="PUT",route="/v1/tokens",status="405""#).await,
+        1.0
+    );
+}
