@@ -162,6 +162,14 @@ pub struct RetrainTiming {
     pub max_delay_ms: i64,
 }
 
+impl RetrainTiming {
+    /// The soonest a mark written now can fall due: its first and last events are now.
+    pub fn soonest_due(&self) -> std::time::Duration {
+        let ms = self.debounce_ms.min(self.max_delay_ms).max(0);
+        std::time::Duration::from_millis(u64::try_from(ms).unwrap_or(0))
+    }
+}
+
 /// A claimed retrain.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RetrainJob {

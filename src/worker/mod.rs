@@ -1,10 +1,15 @@
 //! The retraining worker: a loop around one testable step, [`Worker::retrain_next`].
 //!
 //! The loop registers for a wake-up before looking for work, so a notification sent while
-//! it looks is not lost; it then sleeps until the next mark falls due, a notification, or
-//! shutdown. Each of the `training_threads` loops trains on one of as many dedicated,
-//! lower-priority threads ([`pool`]), so at most that many trainings run at once and request
-//! threads never do CPU-heavy work.
+//! it looks is not lost; it then sleeps until the next mark falls due or shutdown. Stored
+//! feedback notifies it, but a mark that feedback creates falls due a debounce later at the
+//! soonest, so a notification only shortens the sleep to half of that, and does not send the
+//! loop back to the database at once: under a stream of feedback that would be a claim query
+//! for every event (2 000 a second in `perf.sh mixed`), nearly all of them finding nothing due.
+//!
+//! Each of the `training_threads` loops trains on one of as many dedicated, lower-priority
+//! threads ([`pool`]), so at most that many trainings run at once and request threads never do
+//! CPU-heavy work.
 
 mod pool;
 mod population;
@@ -108,6 +113,17 @@ pub fn user_seed(base: u64, user: &UserId) -> u64 {
     base ^ u64::from_be_bytes(head)
 }
 
+/// When a loop that planned to wake at `deadline` wakes instead, told at `now` that feedback
+/// was stored: half the soonest time a new mark can fall due, so the claim after the sleep
+/// computes that mark's due time exactly and the loop sleeps until then.
+fn after_feedback(
+    now: tokio::time::Instant,
+    deadline: tokio::time::Instant,
+    timing: &RetrainTiming,
+) -> tokio::time::Instant {
+    deadline.min(now + timing.soonest_due() / 2)
+}
+
 impl Worker {
     /// A worker over `store`, with its training threads started (idle until a loop runs).
     pub fn new(
@@ -175,10 +191,17 @@ impl Worker {
             if wait.is_zero() {
                 continue;
             }
+            let deadline = tokio::time::Instant::now() + wait;
             tokio::select! {
                 () = shutdown.cancelled() => return,
-                () = &mut notified => {}
-                () = tokio::time::sleep(wait) => {}
+                () = &mut notified => {
+                    let wake = after_feedback(tokio::time::Instant::now(), deadline, &self.settings.timing);
+                    tokio::select! {
+                        () = shutdown.cancelled() => return,
+                        () = tokio::time::sleep_until(wake) => {}
+                    }
+                }
+                () = tokio::time::sleep_until(deadline) => {}
             }
         }
     }
@@ -192,5 +215,43 @@ impl Worker {
         for _ in 0..self.settings.training_threads.max(1) {
             tracker.spawn(Arc::clone(self).run(shutdown.clone()));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::time::Instant;
+
+    fn timing(debounce_ms: i64, max_delay_ms: i64) -> RetrainTiming {
+        RetrainTiming {
+            debounce_ms,
+            max_delay_ms,
+        }
+    }
+
+    #[test]
+    fn a_new_mark_falls_due_a_debounce_or_the_max_delay_from_now_whichever_is_sooner() {
+        assert_eq!(timing(250, 5000).soonest_due(), Duration::from_millis(250));
+        assert_eq!(
+            timing(8000, 5000).soonest_due(),
+            Duration::from_millis(5000)
+        );
+        assert_eq!(timing(-1, 5000).soonest_due(), Duration::ZERO);
+    }
+
+    #[test]
+    fn feedback_shortens_the_sleep_to_half_the_soonest_due_time_never_lengthens_it() {
+        let now = Instant::now();
+        let later = now + Duration::from_secs(1);
+        let t = timing(250, 5000);
+        assert_eq!(
+            after_feedback(now, later, &t),
+            now + Duration::from_millis(125)
+        );
+        let sooner = now + Duration::from_millis(40);
+        assert_eq!(after_feedback(now, sooner, &t), sooner);
+        // Without a debounce a notification wakes the loop at once, as it always did.
+        assert_eq!(after_feedback(now, later, &timing(0, 5000)), now);
     }
 }
