@@ -4,8 +4,9 @@
 //! it looks is not lost; it then sleeps until the next mark falls due or shutdown. Stored
 //! feedback notifies it, but a mark that feedback creates falls due a debounce later at the
 //! soonest, so a notification only shortens the sleep to half of that, and does not send the
-//! loop back to the database at once: under a stream of feedback that would be a claim query
-//! for every event (2 000 a second in `perf.sh mixed`), nearly all of them finding nothing due.
+//! loop back to the database at once: under a stream of feedback (2 000 events a second in
+//! `perf.sh mixed`) a loop between jobs would otherwise run a claim query for every event,
+//! nearly all of them finding nothing due.
 //!
 //! Each of the `training_threads` loops trains on one of as many dedicated, lower-priority
 //! threads ([`pool`]), so at most that many trainings run at once and request threads never do
