@@ -224,33 +224,41 @@ fn cors(origins: &[String]) -> Option<CorsLayer> {
     })
 }
 
-/// Counted in metrics under the route [`edge::UNMATCHED`].
+/// An unknown route, counted in metrics under the route [`edge::UNMATCHED`].
 async fn not_found(State(state): State<AppState>, request: Request) -> Response {
-    let started = Instant::now();
-    let response = problem_response(
-        StatusCode::NOT_FOUND,
-        format!("no route for {} {}", request.method(), request.uri().path()),
-        None,
-    );
-    edge::count_unguarded(
+    let detail = format!("no route for {} {}", request.method(), request.uri().path());
+    unguarded(
         &state,
-        request.method(),
+        &request,
         edge::UNMATCHED,
-        &response,
-        started,
-    );
-    response
+        StatusCode::NOT_FOUND,
+        detail,
+    )
 }
 
 /// A method `route` does not have; the router adds the `Allow` header. Counted in metrics
 /// under the route's template.
 async fn method_not_allowed(state: AppState, request: Request, route: &'static str) -> Response {
-    let started = Instant::now();
-    let response = problem_response(
+    let detail = "this method is not allowed on this route".to_string();
+    unguarded(
+        &state,
+        &request,
+        route,
         StatusCode::METHOD_NOT_ALLOWED,
-        "this method is not allowed on this route".into(),
-        None,
-    );
-    edge::count_unguarded(&state, request.method(), route, &response, started);
+        detail,
+    )
+}
+
+/// The problem answer of a request no route's guard saw, counted in metrics.
+fn unguarded(
+    state: &AppState,
+    request: &Request,
+    route: &'static str,
+    status: StatusCode,
+    detail: String,
+) -> Response {
+    let started = Instant::now();
+    let response = problem_response(status, detail, None);
+    edge::count_unguarded(state, request.method(), route, &response, started);
     response
 }

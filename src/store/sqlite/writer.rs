@@ -232,7 +232,7 @@ async fn apply_batch(
                 _ => None,
             })
             .collect();
-        let outcomes = feedback_batch::append_run(conn, &run, others.is_empty()).await?;
+        let outcomes = feedback_batch::append_run(conn, &run, committed).await?;
         for (&i, outcome) in feedback.iter().zip(outcomes) {
             results[i] = Some((Done::Feedback(outcome), Vec::new()));
         }
