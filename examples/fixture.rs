@@ -54,6 +54,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         url: format!("sqlite://{path}"),
         max_batch: 512,
         readers: 1,
+        batch_wait: std::time::Duration::from_millis(10),
     };
     let (store, writer) = SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| {})).await?;
     let store: Arc<dyn Store> = Arc::new(store);

@@ -99,6 +99,7 @@ pub async fn run(
             url: args.database_url.clone(),
             max_batch: args.write_batch_max,
             readers: args.db_readers,
+            batch_wait: Duration::from_millis(args.write_batch_wait_ms),
         },
         Arc::clone(&cache) as Arc<dyn ChangeSink>,
         Arc::new(move |n| batch_metrics.record_batch(n)),

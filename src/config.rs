@@ -122,6 +122,10 @@ pub struct ServeArgs {
     /// Most write requests committed in one transaction.
     #[arg(long, env = "TACTICIAN_WRITE_BATCH_MAX", default_value_t = 512)]
     pub write_batch_max: usize,
+    /// Longest a group commit waits for more writes while they keep arriving, ms (0: commit
+    /// as soon as the writer is free).
+    #[arg(long, env = "TACTICIAN_WRITE_BATCH_WAIT_MS", default_value_t = 10)]
+    pub write_batch_wait_ms: u64,
     /// Requests handled at once; beyond this they are answered 503 at once (load shedding).
     #[arg(long, env = "TACTICIAN_MAX_CONCURRENT_REQUESTS", default_value_t = 512)]
     pub max_concurrent_requests: usize,

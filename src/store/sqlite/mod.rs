@@ -45,6 +45,8 @@ pub struct SqliteSettings {
     pub max_batch: usize,
     /// Reader connections.
     pub readers: u32,
+    /// The longest a batch waits for more writes after the previous commit started.
+    pub batch_wait: Duration,
 }
 
 /// SQLite behind the [`Store`] interface.
@@ -135,7 +137,13 @@ impl SqliteStore {
             .max_connections(settings.readers.max(1))
             .connect_with(opts)
             .await?;
-        let (writer, task) = writer::spawn(conn, sink, settings.max_batch.max(1), on_batch);
+        let (writer, task) = writer::spawn(
+            conn,
+            sink,
+            settings.max_batch.max(1),
+            writer::CommitWindow::new(settings.batch_wait),
+            on_batch,
+        );
         Ok((Self { pool, writer }, task))
     }
 
@@ -702,6 +710,7 @@ mod tests {
             url: format!("sqlite://{}", dir.path().join("t.db").display()),
             max_batch: 64,
             readers: 2,
+            batch_wait: Duration::from_millis(10),
         };
         SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
             .await

@@ -2,13 +2,16 @@
 //! waiting, runs them in one transaction, commits once, and only then answers each request.
 //!
 //! One writer means no "database is locked" between our own writers; one commit per batch
-//! means one fsync per batch, however many requests it carries. Commits start at least
-//! [`COMMIT_SPACING`] apart, so a steady trickle of writes shares commits too.
+//! means one fsync per batch, however many requests it carries. A batch stays open a little
+//! while writes keep arriving ([`CommitWindow`]), so a steady stream shares commits too.
 
 use std::sync::Arc;
 
+use std::time::Duration;
+
 use sqlx::{Connection, SqliteConnection};
 use tokio::sync::{mpsc, oneshot};
+use tokio::time::Instant;
 
 use super::{feedback_batch, tokens, writes};
 use crate::domain::ids::UserId;
@@ -108,6 +111,7 @@ pub fn spawn(
     conn: SqliteConnection,
     sink: Arc<dyn ChangeSink>,
     max_batch: usize,
+    window: CommitWindow,
     on_batch: Arc<dyn Fn(usize) + Send + Sync>,
 ) -> (WriterHandle, tokio::task::JoinHandle<()>) {
     let (tx, rx) = mpsc::channel(max_batch * 4);
@@ -116,7 +120,7 @@ pub fn spawn(
             .enable_all()
             .build()
         {
-            Ok(runtime) => runtime.block_on(run(conn, rx, sink, max_batch, on_batch)),
+            Ok(runtime) => runtime.block_on(run(conn, rx, sink, max_batch, window, on_batch)),
             Err(e) => tracing::error!(error = %e, "cannot start the writer's runtime"),
         }
     });
@@ -128,19 +132,14 @@ async fn run(
     mut rx: mpsc::Receiver<Request>,
     sink: Arc<dyn ChangeSink>,
     max_batch: usize,
+    window: CommitWindow,
     on_batch: Arc<dyn Fn(usize) + Send + Sync>,
 ) {
     let mut batch = Vec::with_capacity(max_batch);
-    let mut last_commit_start = tokio::time::Instant::now();
+    let mut last_commit_start = Instant::now();
     while rx.recv_many(&mut batch, max_batch).await > 0 {
-        gather_until(
-            &mut rx,
-            &mut batch,
-            max_batch,
-            last_commit_start + COMMIT_SPACING,
-        )
-        .await;
-        last_commit_start = tokio::time::Instant::now();
+        gather(&mut rx, &mut batch, max_batch, &window, last_commit_start).await;
+        last_commit_start = Instant::now();
         on_batch(batch.len());
         match commit_batch(&mut conn, &mut batch).await {
             Ok(results) => {
@@ -164,31 +163,87 @@ async fn run(
     let _ = conn.close().await;
 }
 
-/// The least time from one commit's start to the next one's, unless a batch fills first.
-/// Every commit costs an fsync and the kernel's work behind it, whatever the batch's size;
-/// writes that trickle in (a steady feedback stream) would otherwise each pay for one. A
-/// commit that took longer than this (the writer is busy) or a write after a quiet spell
-/// waits for nothing. PostgreSQL's `commit_delay` is the same idea, timed from the arrival.
+/// When the writer closes a batch and commits it. Every commit costs an fsync and the
+/// kernel's work behind it, whatever the batch's size, and beside decision load that work
+/// takes the decisions' cores: a stream of writes that each paid for a commit of their own
+/// would cost the most. So a batch stays open while writes keep coming, and closes at the
+/// first of: it holds `enough` writes; no write arrived for `quiet`; `longest` has passed
+/// since the previous commit started. It never closes sooner than `spacing` after that start.
 ///
-/// Measured: beside full decision load with a steady 2 000 feedback events/s (`perf.sh
-/// mixed`), decisions kept the same share as with the 1 ms wait from the first arrival that
-/// this replaced (0.72–0.78× vs 0.76–0.78×), and 0.65–0.71× with no wait at all; 64 feedback
-/// clients in a closed loop, whose commits take ≈5 ms, went 8 604 / 8 337 → 9 250 / 8 894
-/// events/s, because they no longer wait at all.
-const COMMIT_SPACING: std::time::Duration = std::time::Duration::from_millis(2);
+/// A busy writer, whose commits take longer than `longest`, never waits, and neither does a
+/// write after a quiet spell. Clients that wait for their answer before they write again (a
+/// closed loop) arrive together right after a commit: `enough` of them commit at once, fewer
+/// wait one `quiet` gap. PostgreSQL's `commit_delay` with `commit_siblings` is the same idea.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommitWindow {
+    /// The least time from one commit's start to the next one's.
+    pub spacing: Duration,
+    /// A batch this large closes at once.
+    pub enough: usize,
+    /// A gap between arrivals this long closes the batch.
+    pub quiet: Duration,
+    /// The most time from one commit's start to the next one's, unless the commit itself
+    /// took longer.
+    pub longest: Duration,
+}
 
-/// Adds the writes that arrive before `deadline` to `batch`, up to `max_batch`.
-async fn gather_until(
+impl CommitWindow {
+    /// Measured beside full decision load with a steady 2 000 feedback events/s (`perf.sh
+    /// mixed`) and with closed loops of 1 to 64 clients: see the README's Performance section.
+    const SPACING: Duration = Duration::from_millis(2);
+    const ENOUGH: usize = 16;
+    /// tokio's timers tick in whole milliseconds, so this is 1–2 ms in practice.
+    const QUIET: Duration = Duration::from_millis(1);
+
+    /// The window whose batches wait at most `longest` after the previous commit's start;
+    /// zero commits as soon as the writer is free.
+    pub fn new(longest: Duration) -> Self {
+        Self {
+            spacing: Self::SPACING.min(longest),
+            enough: Self::ENOUGH,
+            quiet: Self::QUIET.min(longest),
+            longest,
+        }
+    }
+
+    /// When a batch of `len` writes closes, the previous commit having started at
+    /// `last_commit_start` and the latest write having arrived at `last_arrival`; `None`
+    /// when it closes now.
+    pub fn closes_at(
+        &self,
+        len: usize,
+        last_commit_start: Instant,
+        last_arrival: Instant,
+    ) -> Option<Instant> {
+        if len >= self.enough {
+            return None;
+        }
+        let earliest = last_commit_start + self.spacing;
+        let latest = (last_commit_start + self.longest).max(earliest);
+        Some((last_arrival + self.quiet).clamp(earliest, latest))
+    }
+}
+
+/// Adds the writes that arrive before the batch closes to `batch`, up to `max_batch`.
+async fn gather(
     rx: &mut mpsc::Receiver<Request>,
     batch: &mut Vec<Request>,
     max_batch: usize,
-    deadline: tokio::time::Instant,
+    window: &CommitWindow,
+    last_commit_start: Instant,
 ) {
-    while batch.len() < max_batch && tokio::time::Instant::now() < deadline {
+    let mut last_arrival = Instant::now();
+    while batch.len() < max_batch {
+        let Some(close) = window.closes_at(batch.len(), last_commit_start, last_arrival) else {
+            return;
+        };
+        if Instant::now() >= close {
+            return;
+        }
         let room = max_batch - batch.len();
-        match tokio::time::timeout_at(deadline, rx.recv_many(batch, room)).await {
+        match tokio::time::timeout_at(close, rx.recv_many(batch, room)).await {
             Ok(0) | Err(_) => return,
-            Ok(_) => {}
+            Ok(_) => last_arrival = Instant::now(),
         }
     }
 }
@@ -296,4 +351,129 @@ async fn apply(conn: &mut SqliteConnection, op: &Op) -> Result<Applied, StoreErr
             )
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
+    #[test]
+    fn a_batch_closes_when_enough_quiet_or_the_longest_wait_is_reached() {
+        let w = CommitWindow::new(ms(10));
+        let start = Instant::now();
+        // Enough writes: at once.
+        assert_eq!(w.closes_at(w.enough, start, start + ms(1)), None);
+        // Writes that keep arriving keep it open one quiet gap past the latest…
+        assert_eq!(
+            w.closes_at(3, start, start + ms(4)),
+            Some(start + ms(4) + w.quiet)
+        );
+        // …but not sooner than the spacing after the previous commit's start…
+        assert_eq!(w.closes_at(1, start, start), Some(start + w.spacing));
+        // …nor later than the longest wait.
+        assert_eq!(
+            w.closes_at(3, start, start + ms(9) + ms(1) / 2),
+            Some(start + ms(10))
+        );
+        // A write after a quiet spell: the close is already past.
+        let close = w.closes_at(1, start, start + ms(1000));
+        assert!(close.is_some_and(|c| c < start + ms(1000)));
+    }
+
+    #[test]
+    fn no_wait_commits_as_soon_as_the_writer_is_free() {
+        let w = CommitWindow::new(Duration::ZERO);
+        let start = Instant::now();
+        assert_eq!(w.closes_at(1, start, start), Some(start));
+        assert_eq!(w.spacing, Duration::ZERO);
+        assert_eq!(w.quiet, Duration::ZERO);
+    }
+
+    fn request() -> Request {
+        let (reply, _answer) = oneshot::channel();
+        Request {
+            op: Op::RevokeToken("t".into()),
+            reply,
+        }
+    }
+
+    /// Gathers after a first write (already received), the previous commit having just started.
+    async fn gathered(rx: &mut mpsc::Receiver<Request>, window: CommitWindow) -> (usize, Duration) {
+        let started = Instant::now();
+        let mut batch = vec![request()];
+        gather(rx, &mut batch, 512, &window, started).await;
+        (batch.len(), started.elapsed())
+    }
+
+    /// Sends a write every `every` until the receiver is gone. Paused time moves in tokio's
+    /// whole-millisecond ticks, so the tests keep every gap at one or more of them.
+    fn stream(tx: mpsc::Sender<Request>, every: Duration) -> tokio::task::JoinHandle<()> {
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(every).await;
+                if tx.send(request()).await.is_err() {
+                    return;
+                }
+            }
+        })
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_steady_stream_shares_a_commit_until_enough_writes_are_in() {
+        let (tx, mut rx) = mpsc::channel(64);
+        let writes = stream(tx, ms(1));
+        let window = CommitWindow {
+            quiet: ms(3),
+            longest: ms(40),
+            ..CommitWindow::new(ms(10))
+        };
+        let (len, waited) = gathered(&mut rx, window).await;
+        assert_eq!(len, window.enough);
+        assert!(waited < ms(20), "{waited:?}");
+        writes.abort();
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_few_clients_in_a_closed_loop_wait_one_quiet_gap_only() {
+        let (tx, mut rx) = mpsc::channel(64);
+        for _ in 0..3 {
+            tx.send(request()).await.ok();
+        }
+        let window = CommitWindow::new(ms(10));
+        let (len, waited) = gathered(&mut rx, window).await;
+        assert_eq!(len, 4);
+        // The spacing (2 ms) is the longer of it and one quiet gap after the last arrival.
+        assert!(waited >= window.spacing && waited < ms(4), "{waited:?}");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_slow_stream_commits_at_the_longest_wait() {
+        let (tx, mut rx) = mpsc::channel(64);
+        // Never quiet for a gap, never enough before the longest wait.
+        let writes = stream(tx, ms(2));
+        let window = CommitWindow {
+            quiet: ms(3),
+            ..CommitWindow::new(ms(10))
+        };
+        let (len, waited) = gathered(&mut rx, window).await;
+        assert!(len > 3 && len < window.enough, "{len}");
+        assert!(waited >= ms(10) && waited < ms(12), "{waited:?}");
+        writes.abort();
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn writes_after_a_quiet_gap_are_left_for_the_next_batch() {
+        let (tx, mut rx) = mpsc::channel(64);
+        let writes = stream(tx, ms(5));
+        let window = CommitWindow::new(ms(10));
+        // Only the first write is in when the batch closes (the spacing after its start).
+        let (len, waited) = gathered(&mut rx, window).await;
+        assert_eq!(len, 1);
+        assert!(waited >= window.spacing && waited < ms(5), "{waited:?}");
+        writes.abort();
+    }
 }
