@@ -1,10 +1,12 @@
 //! Appending a run of feedback events in one round trip to SQLite's thread, whatever the
 //! run's length: one script opens the batch's transaction, creates the users it names,
 //! inserts the events (an event id already stored, or a decision already redeemed, makes its
-//! row a no-op), marks the users whose events went in and, when the run ends the batch,
-//! commits. Under load each round trip waits for that thread to be scheduled, so round trips
-//! and the pages a commit writes, not the fsync, limit a group commit. Only the events that
-//! did not go in (retries and conflicts, rare) take one more query, to tell them apart.
+//! row a no-op), marks the users whose events went in, counts them and, when the run ends
+//! the batch, commits. Under load each round trip waits for that thread to be scheduled, and
+//! each row or statement result it sends back wakes the writer's thread, so round trips and
+//! the pages a commit writes, not the fsync, limit a group commit. Only a run in which some
+//! events did not go in (retries and conflicts, rare) takes two more queries, to tell them
+//! apart.
 //!
 //! The outcome is the same as appending the events one after another: a later event in the
 //! run sees the earlier ones, because SQLite inserts a multi-row VALUES list row by row.
@@ -46,7 +48,11 @@ pub async fn append_run(
     run: &[&NewFeedback],
     last: bool,
 ) -> Result<Vec<Appended<StoredFeedback>>, StoreError> {
-    let mut inserted = write_run(conn, run, last).await?;
+    let added = write_run(conn, run, last).await?;
+    if added.count == run.len() {
+        return Ok(run.iter().map(|f| Appended::Created(stored(f))).collect());
+    }
+    let mut inserted = added_rows(conn, added.after_seq).await?;
     // The row that went in for a key is the first of the run's events with that key and
     // those fields; a later identical event is a duplicate of it.
     let mut outcomes: Vec<Option<Appended<StoredFeedback>>> = run
@@ -101,13 +107,23 @@ pub(super) const MARK_INSERTED_SQL: &str =
          ON CONFLICT (user_id) DO UPDATE SET last_ms = excluded.last_ms,
              last_seq = MAX(last_seq, excluded.last_seq);";
 
-/// Runs the run's script and returns the rows that went in: (user, event id) → fingerprint.
-/// Placeholders are bound in the order they appear.
+/// Counts the rows the run added, those above the seq [`RUN_START_SQL`] noted, and returns
+/// that seq too: one result row instead of one per event.
+const COUNT_ADDED_SQL: &str = "SELECT (SELECT seq FROM temp.run_start) AS after_seq,
+         COUNT(*) AS added FROM main.feedback WHERE seq > (SELECT seq FROM temp.run_start);";
+
+/// How many of a run's events went in, and the seq they all follow.
+struct Added {
+    after_seq: i64,
+    count: usize,
+}
+
+/// Runs the run's script. Placeholders are bound in the order they appear.
 async fn write_run(
     conn: &mut SqliteConnection,
     run: &[&NewFeedback],
     commit: bool,
-) -> Result<HashMap<Key, Vec<u8>>, StoreError> {
+) -> Result<Added, StoreError> {
     let Some(first) = run.first() else {
         return Err(StoreError::Corrupt("an empty feedback run".into()));
     };
@@ -132,9 +148,10 @@ async fn write_run(
                  occurred_at, received_at, fingerprint) VALUES ",
         );
         sql.push_str(&vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "));
-        sql.push_str(" ON CONFLICT DO NOTHING RETURNING user_id, event_id, fingerprint;");
+        sql.push_str(" ON CONFLICT DO NOTHING;");
     }
     sql.push_str(MARK_INSERTED_SQL);
+    sql.push_str(COUNT_ADDED_SQL);
     if commit {
         sql.push_str("COMMIT;");
     }
@@ -164,8 +181,33 @@ async fn write_run(
         }
     }
     q = q.bind(newest_ms).bind(newest_ms);
-    let mut inserted = HashMap::with_capacity(run.len());
-    for row in q.fetch_all(&mut *conn).await? {
+    // `fetch_all`, not `fetch_one`: the latter would stop the script after its row, before
+    // the COMMIT.
+    let rows = q.fetch_all(&mut *conn).await?;
+    let Some(row) = rows.last() else {
+        return Err(StoreError::Corrupt(
+            "a feedback run's script returned no count".into(),
+        ));
+    };
+    let count: i64 = row.try_get("added")?;
+    Ok(Added {
+        after_seq: row.try_get("after_seq")?,
+        count: usize::try_from(count).unwrap_or(usize::MAX),
+    })
+}
+
+/// The rows a run added, by (user, event id), with their fingerprints. Read before anything
+/// else in the batch runs, so they are exactly the rows above `after_seq`.
+async fn added_rows(
+    conn: &mut SqliteConnection,
+    after_seq: i64,
+) -> Result<HashMap<Key, Vec<u8>>, StoreError> {
+    let mut inserted = HashMap::new();
+    for row in sqlx::query("SELECT user_id, event_id, fingerprint FROM feedback WHERE seq > ?")
+        .bind(after_seq)
+        .fetch_all(&mut *conn)
+        .await?
+    {
         inserted.insert(
             (row.try_get("user_id")?, row.try_get("event_id")?),
             row.try_get("fingerprint")?,

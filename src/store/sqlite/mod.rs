@@ -917,6 +917,20 @@ mod tests {
         .await
         .unwrap();
         assert_eq!(new, [("c".into(), 3), ("d".into(), 4)]);
+
+        // A run whose events all go in is answered from the count alone.
+        let run = [event("e", "e1", 70), event("c", "e2", 80)];
+        let refs: Vec<&NewFeedback> = run.iter().collect();
+        let outcomes = feedback_batch::append_run(&mut conn, &refs, true)
+            .await
+            .unwrap();
+        let got: Vec<String> = outcomes.iter().map(outcome).collect();
+        assert_eq!(got, ["created e/e1", "created c/e2"]);
+        let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM feedback WHERE seq > 0")
+            .fetch_one(&mut conn)
+            .await
+            .unwrap();
+        assert_eq!(stored, 7);
     }
 
     /// Creating users who all exist already changes no row, the counter included: the
