@@ -137,11 +137,19 @@ async fn run(
 ) {
     let mut batch = Vec::with_capacity(max_batch);
     let mut last_commit_start = Instant::now();
+    let mut closed_loop = None;
     while rx.recv_many(&mut batch, max_batch).await > 0 {
-        gather(&mut rx, &mut batch, max_batch, &window, last_commit_start).await;
+        let since = Since {
+            last_commit_start,
+            closed_loop,
+        };
+        gather(&mut rx, &mut batch, max_batch, &window, since).await;
         last_commit_start = Instant::now();
         on_batch(batch.len());
-        match commit_batch(&mut conn, &mut batch).await {
+        let committed = commit_batch(&mut conn, &mut batch).await;
+        // No write arrived while the batch committed: its writers may be all there are.
+        closed_loop = rx.is_empty().then_some(batch.len());
+        match committed {
             Ok(results) => {
                 for (request, (done, changes)) in batch.drain(..).zip(results) {
                     for change in &changes {
@@ -172,8 +180,10 @@ async fn run(
 ///
 /// A busy writer, whose commits take longer than `longest`, never waits, and neither does a
 /// write after a quiet spell. Clients that wait for their answer before they write again (a
-/// closed loop) arrive together right after a commit: `enough` of them commit at once, fewer
-/// wait one `quiet` gap. PostgreSQL's `commit_delay` with `commit_siblings` is the same idea.
+/// closed loop) are told apart from a stream by what happens while their batch commits: no
+/// one else writes. When all of them are back the batch closes (at the spacing), and
+/// `enough` of them at once. PostgreSQL's `commit_delay` with `commit_siblings` is the same
+/// idea.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CommitWindow {
     /// The least time from one commit's start to the next one's.
@@ -206,22 +216,28 @@ impl CommitWindow {
         }
     }
 
-    /// When a batch of `len` writes closes, the previous commit having started at
-    /// `last_commit_start` and the latest write having arrived at `last_arrival`; `None`
-    /// when it closes now.
-    pub fn closes_at(
-        &self,
-        len: usize,
-        last_commit_start: Instant,
-        last_arrival: Instant,
-    ) -> Option<Instant> {
+    /// When a batch of `len` writes closes, the latest having arrived at `last_arrival`;
+    /// `None` when it closes now.
+    pub fn closes_at(&self, len: usize, since: Since, last_arrival: Instant) -> Option<Instant> {
         if len >= self.enough {
             return None;
         }
-        let earliest = last_commit_start + self.spacing;
-        let latest = (last_commit_start + self.longest).max(earliest);
+        let earliest = since.last_commit_start + self.spacing;
+        if since.closed_loop.is_some_and(|writers| len >= writers) {
+            return Some(earliest);
+        }
+        let latest = (since.last_commit_start + self.longest).max(earliest);
         Some((last_arrival + self.quiet).clamp(earliest, latest))
     }
+}
+
+/// What the writer knows of the commit before the batch it gathers.
+#[derive(Debug, Clone, Copy)]
+pub struct Since {
+    /// When it started.
+    pub last_commit_start: Instant,
+    /// How many writes it answered, when no other write arrived while it ran.
+    pub closed_loop: Option<usize>,
 }
 
 /// Adds the writes that arrive before the batch closes to `batch`, up to `max_batch`.
@@ -230,11 +246,11 @@ async fn gather(
     batch: &mut Vec<Request>,
     max_batch: usize,
     window: &CommitWindow,
-    last_commit_start: Instant,
+    since: Since,
 ) {
     let mut last_arrival = Instant::now();
     while batch.len() < max_batch {
-        let Some(close) = window.closes_at(batch.len(), last_commit_start, last_arrival) else {
+        let Some(close) = window.closes_at(batch.len(), since, last_arrival) else {
             return;
         };
         if Instant::now() >= close {
@@ -361,34 +377,58 @@ mod tests {
         Duration::from_millis(n)
     }
 
+    fn after(start: Instant) -> Since {
+        Since {
+            last_commit_start: start,
+            closed_loop: None,
+        }
+    }
+
     #[test]
     fn a_batch_closes_when_enough_quiet_or_the_longest_wait_is_reached() {
         let w = CommitWindow::new(ms(10));
         let start = Instant::now();
+        let since = after(start);
         // Enough writes: at once.
-        assert_eq!(w.closes_at(w.enough, start, start + ms(1)), None);
+        assert_eq!(w.closes_at(w.enough, since, start + ms(1)), None);
         // Writes that keep arriving keep it open one quiet gap past the latest…
         assert_eq!(
-            w.closes_at(3, start, start + ms(4)),
+            w.closes_at(3, since, start + ms(4)),
             Some(start + ms(4) + w.quiet)
         );
         // …but not sooner than the spacing after the previous commit's start…
-        assert_eq!(w.closes_at(1, start, start), Some(start + w.spacing));
+        assert_eq!(w.closes_at(1, since, start), Some(start + w.spacing));
         // …nor later than the longest wait.
         assert_eq!(
-            w.closes_at(3, start, start + ms(9) + ms(1) / 2),
+            w.closes_at(3, since, start + ms(9) + ms(1) / 2),
             Some(start + ms(10))
         );
         // A write after a quiet spell: the close is already past.
-        let close = w.closes_at(1, start, start + ms(1000));
+        let close = w.closes_at(1, since, start + ms(1000));
         assert!(close.is_some_and(|c| c < start + ms(1000)));
+    }
+
+    #[test]
+    fn a_closed_loop_closes_at_the_spacing_once_all_its_writers_are_back() {
+        let w = CommitWindow::new(ms(10));
+        let start = Instant::now();
+        let since = Since {
+            last_commit_start: start,
+            closed_loop: Some(3),
+        };
+        assert_eq!(w.closes_at(3, since, start), Some(start + w.spacing));
+        // One is still missing: the quiet gap applies.
+        assert_eq!(
+            w.closes_at(2, since, start + ms(3)),
+            Some(start + ms(3) + w.quiet)
+        );
     }
 
     #[test]
     fn no_wait_commits_as_soon_as_the_writer_is_free() {
         let w = CommitWindow::new(Duration::ZERO);
         let start = Instant::now();
-        assert_eq!(w.closes_at(1, start, start), Some(start));
+        assert_eq!(w.closes_at(1, after(start), start), Some(start));
         assert_eq!(w.spacing, Duration::ZERO);
         assert_eq!(w.quiet, Duration::ZERO);
     }
@@ -401,11 +441,12 @@ mod tests {
         }
     }
 
-    /// Gathers after a first write (already received), the previous commit having just started.
+    /// Gathers after a first write (already received), the previous commit having just
+    /// started and having had company.
     async fn gathered(rx: &mut mpsc::Receiver<Request>, window: CommitWindow) -> (usize, Duration) {
         let started = Instant::now();
         let mut batch = vec![request()];
-        gather(rx, &mut batch, 512, &window, started).await;
+        gather(rx, &mut batch, 512, &window, after(started)).await;
         (batch.len(), started.elapsed())
     }
 
