@@ -122,9 +122,14 @@ pub struct ServeArgs {
     /// Most write requests committed in one transaction.
     #[arg(long, env = "TACTICIAN_WRITE_BATCH_MAX", default_value_t = 512)]
     pub write_batch_max: usize,
-    /// Longest a group commit waits for more writes while they keep arriving, ms (0: commit
-    /// as soon as the writer is free).
-    #[arg(long, env = "TACTICIAN_WRITE_BATCH_WAIT_MS", default_value_t = 10)]
+    /// Longest a group commit waits for more writes while they keep arriving, ms, at most
+    /// 1 000 (0: commit as soon as the writer is free).
+    #[arg(
+        long,
+        env = "TACTICIAN_WRITE_BATCH_WAIT_MS",
+        default_value_t = 10,
+        value_parser = clap::value_parser!(u64).range(0..=1000)
+    )]
     pub write_batch_wait_ms: u64,
     /// Requests handled at once; beyond this they are answered 503 at once (load shedding).
     #[arg(long, env = "TACTICIAN_MAX_CONCURRENT_REQUESTS", default_value_t = 512)]
@@ -149,14 +154,23 @@ pub struct ServeArgs {
 impl ServeArgs {
     /// Defaults for everything, as with no flags or variables; for tests and embedding.
     pub fn defaults() -> Self {
+        // Parsing no arguments cannot fail: every field has a default.
+        Self::parse_from(["tactician"]).unwrap_or_else(|e| panic!("defaults: {e}"))
+    }
+
+    /// The settings `args` (a command line without the subcommand) give.
+    pub fn parse_from<I, T>(args: I) -> Result<Self, clap::Error>
+    where
+        I: IntoIterator<Item = T>,
+        T: Into<std::ffi::OsString> + Clone,
+    {
         use clap::Parser;
         #[derive(Parser)]
         struct Wrapper {
             #[command(flatten)]
             args: ServeArgs,
         }
-        // Parsing no arguments cannot fail: every field has a default.
-        Wrapper::try_parse_from(["tactician"]).map_or_else(|e| panic!("defaults: {e}"), |w| w.args)
+        Wrapper::try_parse_from(args).map(|w| w.args)
     }
 
     /// The gate thresholds.
@@ -208,5 +222,26 @@ impl ServeArgs {
             population_max_events: self.population_max_events.max(1),
             poll_interval: Duration::from_secs(1),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_batch_wait_is_at_most_a_second() {
+        let wait = |v: &str| {
+            ServeArgs::parse_from(["tactician", "--write-batch-wait-ms", v])
+                .map(|a| a.write_batch_wait_ms)
+        };
+        assert_eq!(ServeArgs::defaults().write_batch_wait_ms, 10);
+        assert_eq!(wait("0").ok(), Some(0));
+        assert_eq!(wait("1000").ok(), Some(1000));
+        let refused = wait("1001")
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(refused.contains("--write-batch-wait-ms"), "{refused}");
     }
 }

@@ -52,7 +52,7 @@ pub async fn append_run(
     if added.count == run.len() {
         return Ok(run.iter().map(|f| Appended::Created(stored(f))).collect());
     }
-    let mut inserted = added_rows(conn, added.after_seq).await?;
+    let mut inserted = added_rows(conn, &added).await?;
     // The row that went in for a key is the first of the run's events with that key and
     // those fields; a later identical event is a duplicate of it.
     let mut outcomes: Vec<Option<Appended<StoredFeedback>>> = run
@@ -196,17 +196,20 @@ async fn write_run(
     })
 }
 
-/// The rows a run added, by (user, event id), with their fingerprints. Read before anything
-/// else in the batch runs, so they are exactly the rows above `after_seq`.
+/// The rows a run added, by (user, event id), with their fingerprints: the first ones above
+/// the seq it noted (another process may have appended more since a committing run).
 async fn added_rows(
     conn: &mut SqliteConnection,
-    after_seq: i64,
+    added: &Added,
 ) -> Result<HashMap<Key, Vec<u8>>, StoreError> {
-    let mut inserted = HashMap::new();
-    for row in sqlx::query("SELECT user_id, event_id, fingerprint FROM feedback WHERE seq > ?")
-        .bind(after_seq)
-        .fetch_all(&mut *conn)
-        .await?
+    let mut inserted = HashMap::with_capacity(added.count);
+    for row in sqlx::query(
+        "SELECT user_id, event_id, fingerprint FROM feedback WHERE seq > ? ORDER BY seq LIMIT ?",
+    )
+    .bind(added.after_seq)
+    .bind(i64::try_from(added.count).unwrap_or(i64::MAX))
+    .fetch_all(&mut *conn)
+    .await?
     {
         inserted.insert(
             (row.try_get("user_id")?, row.try_get("event_id")?),

@@ -6,7 +6,6 @@
 //! while writes keep arriving ([`CommitWindow`]), so a steady stream shares commits too.
 
 use std::sync::Arc;
-
 use std::time::Duration;
 
 use sqlx::{Connection, SqliteConnection};
