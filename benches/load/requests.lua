@@ -10,6 +10,9 @@ local queries = tonumber(os.getenv("QUERIES") or "100")
 -- the rate holds whatever the answers' latency (as long as the connections are enough to carry
 -- it). 0 (the default) sends as fast as answers come back.
 local rate = tonumber(os.getenv("RATE") or "0")
+-- ARRIVALS=poisson draws the gaps between slots at random (exponentially, with the same mean),
+-- as independent clients would send them; the default is evenly spaced slots.
+local poisson = os.getenv("ARRIVALS") == "poisson"
 local ffi = require("ffi")
 ffi.cdef[[
   typedef struct { long tv_sec; long tv_nsec; } pace_timespec;
@@ -71,7 +74,9 @@ if rate > 0 then
   function delay()
     local now = now_ms()
     if next_slot == nil or next_slot < now - 1000 then next_slot = now end
-    next_slot = next_slot + 1000 / rate
+    local gap = 1000 / rate
+    if poisson then gap = -math.log(1 - math.random()) * gap end
+    next_slot = next_slot + gap
     local wait = next_slot - now
     if wait <= 0 then return 0 end
     return math.floor(wait + 0.5)
