@@ -175,7 +175,8 @@ async fn run(
 /// takes the decisions' cores: a stream of writes that each paid for a commit of their own
 /// would cost the most. So a batch stays open while writes keep coming, and closes at the
 /// first of: it holds `enough` writes; no write arrived for `quiet`; `longest` has passed
-/// since the previous commit started. It never closes sooner than `spacing` after that start.
+/// since the previous commit started. Short of `enough`, it never closes sooner than
+/// `spacing` after that start.
 ///
 /// A busy writer, whose commits take longer than `longest`, never waits, and neither does a
 /// write after a quiet spell. Clients that wait for their answer before they write again (a
