@@ -450,32 +450,33 @@ mod tests {
         (batch.len(), started.elapsed())
     }
 
-    /// Sends a write every `every` until the receiver is gone. Paused time moves in tokio's
-    /// whole-millisecond ticks, so the tests keep every gap at one or more of them.
-    fn stream(tx: mpsc::Sender<Request>, every: Duration) -> tokio::task::JoinHandle<()> {
-        tokio::spawn(async move {
+    /// Gathers as [`gathered`] does while a write arrives every `every`. Paused time moves in
+    /// tokio's whole-millisecond ticks, so the tests keep every gap at one or more of them.
+    async fn gathered_from_stream(every: Duration, window: CommitWindow) -> (usize, Duration) {
+        let (tx, mut rx) = mpsc::channel(64);
+        let writes = tokio::spawn(async move {
             loop {
                 tokio::time::sleep(every).await;
                 if tx.send(request()).await.is_err() {
                     return;
                 }
             }
-        })
+        });
+        let gathered = gathered(&mut rx, window).await;
+        writes.abort();
+        gathered
     }
 
     #[tokio::test(start_paused = true)]
     async fn a_steady_stream_shares_a_commit_until_enough_writes_are_in() {
-        let (tx, mut rx) = mpsc::channel(64);
-        let writes = stream(tx, ms(1));
         let window = CommitWindow {
             quiet: ms(3),
             longest: ms(40),
             ..CommitWindow::new(ms(10))
         };
-        let (len, waited) = gathered(&mut rx, window).await;
+        let (len, waited) = gathered_from_stream(ms(1), window).await;
         assert_eq!(len, window.enough);
         assert!(waited < ms(20), "{waited:?}");
-        writes.abort();
     }
 
     #[tokio::test(start_paused = true)]
@@ -493,28 +494,22 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn a_slow_stream_commits_at_the_longest_wait() {
-        let (tx, mut rx) = mpsc::channel(64);
-        // Never quiet for a gap, never enough before the longest wait.
-        let writes = stream(tx, ms(2));
         let window = CommitWindow {
             quiet: ms(3),
             ..CommitWindow::new(ms(10))
         };
-        let (len, waited) = gathered(&mut rx, window).await;
+        // Never quiet for a gap, never enough before the longest wait.
+        let (len, waited) = gathered_from_stream(ms(2), window).await;
         assert!(len > 3 && len < window.enough, "{len}");
         assert!(waited >= ms(10) && waited < ms(12), "{waited:?}");
-        writes.abort();
     }
 
     #[tokio::test(start_paused = true)]
     async fn writes_after_a_quiet_gap_are_left_for_the_next_batch() {
-        let (tx, mut rx) = mpsc::channel(64);
-        let writes = stream(tx, ms(5));
         let window = CommitWindow::new(ms(10));
         // Only the first write is in when the batch closes (the spacing after its start).
-        let (len, waited) = gathered(&mut rx, window).await;
+        let (len, waited) = gathered_from_stream(ms(5), window).await;
         assert_eq!(len, 1);
         assert!(waited >= window.spacing && waited < ms(5), "{waited:?}");
-        writes.abort();
     }
 }
