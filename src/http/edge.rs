@@ -112,8 +112,7 @@ fn count(
 ) {
     let status = response.status().as_u16();
     let elapsed = started.elapsed();
-    app.metrics
-        .record_request(method, route, status, elapsed.as_secs_f64());
+    app.metrics.record_request(method, route, status, elapsed);
     tracing::debug!(
         method,
         route,

@@ -3,12 +3,18 @@
 //! retrains by verdict, trainings running, write batch sizes, and the retrain queue (read at
 //! scrape).
 
+mod sharded;
+
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
+
+use std::time::Duration;
+
+use sharded::{LatencyHistogram, ShardedCounter};
 
 use crate::store::types::PolicySource;
 use crate::worker::Step;
@@ -31,19 +37,14 @@ struct OutcomeLabels {
     outcome: String,
 }
 
-/// 50 µs to about 2 s in steps of 25 %, fine enough to read a p99 from.
-fn latency_histogram() -> Histogram {
-    Histogram::new(exponential_buckets(0.000_05, 1.25, 48))
-}
-
 /// Every metric the service exports.
 pub struct Metrics {
     registry: Registry,
     /// Latency by method, route and status; its `_count` counts the requests, so one lookup
-    /// and one lock per request serve both.
-    latency: Family<RequestLabels, Histogram, fn() -> Histogram>,
-    /// One counter per policy source, resolved once: a decision bumps an atomic, no lookup.
-    decisions: [Counter; 3],
+    /// per request serves both.
+    latency: Family<RequestLabels, LatencyHistogram>,
+    /// One counter per policy source, resolved once: a decision adds to its shard, no lookup.
+    decisions: [ShardedCounter; 3],
     retrains: Family<OutcomeLabels, Counter>,
     /// Trainings running now.
     pub trainings_running: Gauge,
@@ -55,10 +56,8 @@ pub struct Metrics {
 impl Default for Metrics {
     fn default() -> Self {
         let mut registry = Registry::with_prefix("tactician");
-        let latency = Family::<RequestLabels, Histogram, fn() -> Histogram>::new_with_constructor(
-            latency_histogram,
-        );
-        let decisions = Family::<SourceLabels, Counter>::default();
+        let latency = Family::<RequestLabels, LatencyHistogram>::default();
+        let decisions = Family::<SourceLabels, ShardedCounter>::default();
         let retrains = Family::<OutcomeLabels, Counter>::default();
         let trainings_running = Gauge::default();
         let retrain_queue = Gauge::default();
@@ -120,7 +119,7 @@ impl Metrics {
         method: &'static str,
         route: &'static str,
         status: u16,
-        seconds: f64,
+        elapsed: Duration,
     ) {
         self.latency
             .get_or_create(&RequestLabels {
@@ -128,7 +127,7 @@ impl Metrics {
                 route,
                 status,
             })
-            .observe(seconds);
+            .observe(elapsed);
     }
 
     /// Counts one decision.
