@@ -241,7 +241,10 @@ mod tests {
             "# TYPE hits counter",
             "hits_total 7",
         ] {
-            assert!(text.lines().any(|l| l == line), "{line:?} missing in:\n{text}");
+            assert!(
+                text.lines().any(|l| l == line),
+                "{line:?} missing in:\n{text}"
+            );
         }
     }
 

@@ -7,7 +7,7 @@
 //! late load cannot resurrect an erased user's model either.
 
 use std::collections::{HashMap, HashSet};
-use std::hash::{BuildHasher, RandomState};
+use std::hash::{BuildHasher, BuildHasherDefault, Hash, Hasher, RandomState};
 use std::sync::RwLock;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -34,12 +34,53 @@ pub enum Lookup {
 /// otherwise take turns on one lock's cache line for every decision.
 const SHARDS: usize = 32;
 
-type Shard = RwLock<HashMap<UserId, ServedPolicy>>;
+/// A user id as the personal models are keyed: two SipHashes of it, under keys drawn at
+/// random for each process. The map holds no copy of the id, so a lookup reads the table
+/// alone: with 100 000 users, following each entry's pointer to its id's bytes was a cache
+/// miss on every decision. Two ids share a key with probability about n² / 2¹²⁹ (10⁻²⁹ for
+/// 100 000 users), and without the process's keys no one can choose ids that do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct UserKey {
+    /// Picks the shard (bits 32–36) and the slot in it (the others).
+    probe: u64,
+    /// Tells apart ids whose `probe` is the same.
+    check: u64,
+}
+
+impl Hash for UserKey {
+    fn hash<H: Hasher>(&self, state: &mut H) {
+        state.write_u64(self.probe);
+    }
+}
+
+/// Hands a [`UserKey`]'s `probe`, already a keyed hash, to the map as it is.
+#[derive(Default)]
+struct ProbeHasher(u64);
+
+impl Hasher for ProbeHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        // Only `write_u64` is used; anything else still hashes deterministically.
+        for &b in bytes {
+            self.0 = self.0.rotate_left(8) ^ u64::from(b);
+        }
+    }
+
+    fn write_u64(&mut self, n: u64) {
+        self.0 = n;
+    }
+}
+
+type Shard = RwLock<HashMap<UserKey, ServedPolicy, BuildHasherDefault<ProbeHasher>>>;
 
 /// The served models.
 pub struct PolicyCache {
     shards: Box<[Shard]>,
-    picker: RandomState,
+    /// The keys of a [`UserKey`]'s two hashes.
+    hashers: [RandomState; 2],
     population: RwLock<Option<ServedPolicy>>,
     tombstones: RwLock<HashSet<UserId>>,
     warm: AtomicBool,
@@ -50,7 +91,7 @@ impl Default for PolicyCache {
     fn default() -> Self {
         Self {
             shards: (0..SHARDS).map(|_| Shard::default()).collect(),
-            picker: RandomState::new(),
+            hashers: [RandomState::new(), RandomState::new()],
             population: RwLock::default(),
             tombstones: RwLock::default(),
             warm: AtomicBool::new(false),
@@ -66,8 +107,9 @@ fn newer(current: Option<&ServedPolicy>, candidate: &ServedPolicy) -> bool {
 impl PolicyCache {
     /// The user's personal model as far as memory knows.
     pub fn personal(&self, user: &str) -> Lookup {
-        let users = self.shard(user).read().unwrap_or_else(|p| p.into_inner());
-        match users.get(user) {
+        let key = self.key(user);
+        let users = self.shard(key).read().unwrap_or_else(|p| p.into_inner());
+        match users.get(&key) {
             Some(p) => Lookup::Hit(*p),
             None if self.warm.load(Ordering::Acquire) => Lookup::Absent,
             None => Lookup::Unknown,
@@ -89,12 +131,10 @@ impl PolicyCache {
         if tombstoned {
             return;
         }
-        let mut users = self
-            .shard(user.as_str())
-            .write()
-            .unwrap_or_else(|p| p.into_inner());
-        if newer(users.get(user), &policy) {
-            users.insert(user.clone(), policy);
+        let key = self.key(user.as_str());
+        let mut users = self.shard(key).write().unwrap_or_else(|p| p.into_inner());
+        if newer(users.get(&key), &policy) {
+            users.insert(key, policy);
         }
     }
 
@@ -128,9 +168,19 @@ impl PolicyCache {
             .sum()
     }
 
-    fn shard(&self, user: &str) -> &Shard {
+    fn key(&self, user: &str) -> UserKey {
+        let [probe, check] = &self.hashers;
+        UserKey {
+            probe: probe.hash_one(user),
+            check: check.hash_one(user),
+        }
+    }
+
+    /// Bits the map's own slot choice (the low bits) and tag (the top 7) do not use, so
+    /// the keys within one shard still spread over all its slots.
+    fn shard(&self, key: UserKey) -> &Shard {
         // The remainder is below SHARDS, so the cast back cannot truncate.
-        &self.shards[(self.picker.hash_one(user) % SHARDS as u64) as usize]
+        &self.shards[((key.probe >> 32) % SHARDS as u64) as usize]
     }
 
     /// Whether no personal model is in memory.
@@ -162,10 +212,11 @@ impl ChangeSink for PolicyCache {
                         .unwrap_or_else(|p| p.into_inner())
                         .insert(user_id.clone());
                 }
-                self.shard(user_id.as_str())
+                let key = self.key(user_id.as_str());
+                self.shard(key)
                     .write()
                     .unwrap_or_else(|p| p.into_inner())
-                    .remove(user_id);
+                    .remove(&key);
             }
             Change::DemonstrationsChanged(_) => {}
         }
@@ -195,6 +246,25 @@ mod tests {
         });
         cache.load(&user, served(2));
         assert_eq!(cache.personal("u"), Lookup::Hit(served(3)));
+    }
+
+    #[test]
+    fn each_user_has_its_own_model_and_an_erasure_removes_only_its_own() {
+        let cache = PolicyCache::default();
+        let users: Vec<UserId> = (0..2000)
+            .map(|i| UserId::parse(&format!("user-{i}")).unwrap())
+            .collect();
+        for (i, user) in users.iter().enumerate() {
+            cache.load(user, served(i as i64 + 1));
+        }
+        cache.mark_warm();
+        assert_eq!(cache.len(), users.len());
+        cache.apply(&Change::Erased(users[7].clone()));
+        assert_eq!(cache.personal("user-7"), Lookup::Absent);
+        assert_eq!(cache.personal("user-70"), Lookup::Hit(served(71)));
+        assert_eq!(cache.personal("user-1999"), Lookup::Hit(served(2000)));
+        assert_eq!(cache.personal("user-2000"), Lookup::Absent);
+        assert_eq!(cache.len(), users.len() - 1);
     }
 
     #[test]
