@@ -62,7 +62,7 @@ fn unauthorized(detail: String) -> Response {
 }
 
 /// Lets the request through, or answers `401`, `403` or `429`. Runs after routing (see
-/// [`super::edge::guard`]), so it knows the route template.
+/// [`super::edge::Edge`]), so it knows the route template.
 pub async fn admit(state: &AppState, route: &str, request: Request) -> Result<Request, Response> {
     let (mut parts, body) = request.into_parts();
     let decoded;

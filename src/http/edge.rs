@@ -2,19 +2,24 @@
 //! shedding, authentication and authorisation, the request timeout, metrics and a debug log
 //! line.
 //!
-//! One `route_layer` instead of a stack of tower layers: axum boxes and clones every layer
-//! once per route and per request, and on the decision path (a few microseconds of work)
-//! that stack cost more than the handler. Profiled with `perf` under
-//! `benches/load/perf.sh decisions`.
+//! One hand-written tower layer per route instead of a stack of them: axum boxes and clones
+//! every layer once per route and per request, and on the decision path (a few microseconds
+//! of work) that stack cost more than the handler (profiled with `perf` under
+//! `benches/load/perf.sh decisions`). axum's `from_fn` in its place still boxed the route's
+//! service and cloned the guard's state twice for every request.
 
+use std::convert::Infallible;
+use std::future::Future;
+use std::pin::Pin;
 use std::sync::Arc;
+use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
-use axum::extract::{Request, State};
+use axum::extract::Request;
 use axum::http::{Method, StatusCode};
-use axum::middleware::Next;
 use axum::response::Response;
 use tokio::sync::Semaphore;
+use tower::{Layer, Service};
 
 use super::auth;
 use super::error::problem_response;
@@ -57,10 +62,53 @@ impl Edge {
     }
 }
 
+impl<S> Layer<S> for Edge {
+    type Service = Guarded<S>;
+
+    fn layer(&self, inner: S) -> Guarded<S> {
+        Guarded {
+            edge: Arc::new(self.clone()),
+            inner,
+        }
+    }
+}
+
+/// A route's service behind its [`Edge`].
+#[derive(Clone)]
+pub struct Guarded<S> {
+    edge: Arc<Edge>,
+    inner: S,
+}
+
+impl<S> Service<Request> for Guarded<S>
+where
+    S: Service<Request, Response = Response, Error = Infallible> + Clone + Send + 'static,
+    S::Future: Send,
+{
+    type Response = Response;
+    type Error = Infallible;
+    type Future = Pin<Box<dyn Future<Output = Result<Response, Infallible>> + Send>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Infallible>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, request: Request) -> Self::Future {
+        // The service that was polled ready serves this request; its clone the next one.
+        let ready = self.inner.clone();
+        let inner = std::mem::replace(&mut self.inner, ready);
+        let edge = Arc::clone(&self.edge);
+        Box::pin(async move { Ok(guard(&edge, request, inner).await) })
+    }
+}
+
 /// Sheds the request at once with `503` when the service is at capacity, else authenticates
 /// and authorises it, runs the handler under the timeout, and counts and times the answer
 /// by its route template.
-pub async fn guard(State(edge): State<Edge>, request: Request, next: Next) -> Response {
+async fn guard<S>(edge: &Edge, request: Request, mut inner: S) -> Response
+where
+    S: Service<Request, Response = Response, Error = Infallible>,
+{
     let started = Instant::now();
     let route = edge.route;
     let method = static_method(request.method());
@@ -73,7 +121,13 @@ pub async fn guard(State(edge): State<Edge>, request: Request, next: Next) -> Re
         Ok(_permit) => match auth::admit(&edge.app, route, request).await {
             Err(refused) => refused,
             Ok(request) => {
-                match tokio::time::timeout(edge.limits.request_timeout, next.run(request)).await {
+                let handled = async {
+                    match inner.call(request).await {
+                        Ok(response) => response,
+                        Err(never) => match never {},
+                    }
+                };
+                match tokio::time::timeout(edge.limits.request_timeout, handled).await {
                     Ok(response) => response,
                     Err(_) => problem_response(
                         StatusCode::SERVICE_UNAVAILABLE,

@@ -26,7 +26,6 @@ use std::time::{Duration, Instant};
 use axum::Router;
 use axum::extract::{Request, State};
 use axum::http::{HeaderValue, Method, StatusCode, header};
-use axum::middleware;
 use axum::response::Response;
 use axum::routing::{MethodRouter, delete, get, post};
 use tower_http::cors::{AllowOrigin, CorsLayer};
@@ -184,7 +183,7 @@ pub fn route_templates() -> Vec<&'static str> {
     routes().into_iter().map(|(template, _)| template).collect()
 }
 
-/// Every route behind its own [`edge::guard`] (load shedding, auth, timeout, metrics),
+/// Every route behind its own [`edge::Edge`] (load shedding, auth, timeout, metrics),
 /// problem+json for unknown routes and methods, and CORS when origins are configured. Body
 /// limits are the [`extract::RawJson`] type's.
 pub fn router(state: AppState, settings: &EdgeSettings) -> Router {
@@ -196,7 +195,7 @@ pub fn router(state: AppState, settings: &EdgeSettings) -> Router {
     let api = routes()
         .into_iter()
         .fold(Router::new(), |api, (template, methods)| {
-            let guard = middleware::from_fn_with_state(edge.at(template), edge::guard);
+            let guard = edge.at(template);
             let methods = methods.fallback(move |State(state): State<AppState>, request| {
                 method_not_allowed(state, request, template)
             });

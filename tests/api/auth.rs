@@ -569,3 +569,68 @@ async fn beyond_the_concurrency_limit_requests_are_shed_at_once_with_503() {
     .await;
     let () = ok;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_that_outlasts_the_timeout_is_answered_503_and_counted() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let app = spawn_app_with(|a| a.request_timeout_secs = 1).await;
+    // A body that never arrives keeps the handler waiting past the timeout.
+    let mut stalled = tokio::net::TcpStream::connect(app.address).await.unwrap();
+    stalled
+        .write_all(b"POST /v1/users/u/feedback HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
+        .await
+        .unwrap();
+    let started = Instant::now();
+    let mut answer = Vec::new();
+    let mut chunk = [0u8; 4096];
+    while !String::from_utf8_lossy(&answer).contains("retry shortly") {
+        let n = tokio::time::timeout(Duration::from_secs(10), stalled.read(&mut chunk))
+            .await
+            .expect("an answer within 10 s")
+            .unwrap();
+        assert!(
+            n > 0,
+            "closed without an answer: {:?}",
+            String::from_utf8_lossy(&answer)
+        );
+        answer.extend_from_slice(&chunk[..n]);
+    }
+    let answer = String::from_utf8_lossy(&answer);
+    assert!(answer.starts_with("HTTP/1.1 503"), "{answer}");
+    assert!(answer.contains("the request took too long"), "{answer}");
+    assert!(
+        started.elapsed() >= Duration::from_millis(900),
+        "{:?}",
+        started.elapsed()
+    );
+    // Nothing was stored, and the metrics saw the 503 under the route's template.
+    let events = app
+        .client
+        .get(app.url("/v1/users"))
+        .send()
+        .await
+        .unwrap()
+        .json::<Value>()
+        .await
+        .unwrap();
+    assert_eq!(
+        events["users"].as_array().map(Vec::len),
+        Some(0),
+        "{events}"
+    );
+    let metrics = app
+        .client
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.lines().any(|l| l.starts_with(
+            "tactician_http_request_duration_seconds_count{method=\"POST\",route=\"/v1/users/{user_id}/feedback\",status=\"503\"} 1"
+        )),
+        "{metrics}"
+    );
+}
