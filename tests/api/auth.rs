@@ -604,29 +604,9 @@ async fn a_request_that_outlasts_the_timeout_is_answered_503_and_counted() {
         started.elapsed()
     );
     // Nothing was stored, and the metrics saw the 503 under the route's template.
-    let events = app
-        .client
-        .get(app.url("/v1/users"))
-        .send()
-        .await
-        .unwrap()
-        .json::<Value>()
-        .await
-        .unwrap();
-    assert_eq!(
-        events["users"].as_array().map(Vec::len),
-        Some(0),
-        "{events}"
-    );
-    let metrics = app
-        .client
-        .get(app.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let (_, users) = app.get("/v1/users").await;
+    assert_eq!(users["users"].as_array().map(Vec::len), Some(0), "{users}");
+    let (_, metrics) = app.get_text("/metrics").await;
     assert!(
         metrics.lines().any(|l| l.starts_with(
             "tactician_http_request_duration_seconds_count{method=\"POST\",route=\"/v1/users/{user_id}/feedback\",status=\"503\"} 1"
