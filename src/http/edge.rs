@@ -25,8 +25,9 @@ use super::auth;
 use super::error::problem_response;
 use crate::app::AppState;
 
-/// The state of [`guard`]: the services, the limits of the HTTP edge, and the route it
-/// guards (each route gets its own guard, so nothing has to look the template up).
+/// The state of a route's guard ([`Guarded`]): the services, the limits of the HTTP edge,
+/// and the route it guards (each route gets its own guard, so nothing has to look the
+/// template up).
 #[derive(Clone)]
 pub struct Edge {
     app: AppState,

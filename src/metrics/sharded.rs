@@ -2,9 +2,9 @@
 //!
 //! `prometheus_client`'s histogram takes a mutex for every observation, and its counter is one
 //! atomic: on the decision path both request threads update them for every request, and the
-//! cache line travelling between the cores cost ≈ 5 % of decisions per second (`perf.sh
-//! decisions` with metrics switched off, in an experiment build). Here each thread adds to
-//! a shard of its own; a scrape sums the shards.
+//! cache line travels between the cores. Here each thread adds to a shard of its own and a
+//! scrape sums the shards: +5 % decisions per second (medians of six rounds against the
+//! previous build, the order alternating; see the README's Performance section).
 
 use std::cell::Cell;
 use std::sync::Arc;
@@ -119,7 +119,10 @@ impl LatencyHistogram {
     /// `f64::INFINITY` (how `prometheus_client` encodes it).
     fn snapshot(&self) -> (f64, u64, Vec<(f64, u64)>) {
         let shards = &self.inner.shards;
-        let count = shards.iter().map(|s| s.count.load(Ordering::Relaxed)).sum();
+        let count = shards
+            .iter()
+            .map(|s| s.count.load(Ordering::Relaxed))
+            .fold(0, u64::wrapping_add);
         let nanos: u64 = shards
             .iter()
             .map(|s| s.sum_nanos.load(Ordering::Relaxed))
@@ -133,7 +136,7 @@ impl LatencyHistogram {
             .enumerate()
             .map(|(i, bound)| {
                 let n = shards.iter().map(|s| s.buckets[i].load(Ordering::Relaxed));
-                (bound, n.sum())
+                (bound, n.fold(0, u64::wrapping_add))
             })
             .collect();
         (nanos as f64 / 1e9, count, buckets)

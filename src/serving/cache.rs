@@ -34,8 +34,8 @@ pub enum Lookup {
 /// otherwise take turns on one lock's cache line for every decision.
 const SHARDS: usize = 32;
 
-/// A user id as the personal models are keyed: two SipHashes of it, under keys drawn at
-/// random for each process. The map holds no copy of the id, so a lookup reads the table
+/// A user id as the personal models are keyed: the SipHashes of it and of it with a tag,
+/// under a key drawn at random for each process. The map holds no copy of the id, so a lookup reads the table
 /// alone: with 100 000 users, following each entry's pointer to its id's bytes was a cache
 /// miss on every decision. Two ids share a key with probability about n² / 2¹²⁹ (10⁻²⁹ for
 /// 100 000 users), and without the process's keys no one can choose ids that do.
@@ -74,13 +74,16 @@ impl Hasher for ProbeHasher {
     }
 }
 
+/// Appended to the id for a [`UserKey`]'s `check`.
+const CHECK_TAG: u8 = 0xC4;
+
 type Shard = RwLock<HashMap<UserKey, ServedPolicy, BuildHasherDefault<ProbeHasher>>>;
 
 /// The served models.
 pub struct PolicyCache {
     shards: Box<[Shard]>,
-    /// The keys of a [`UserKey`]'s two hashes.
-    hashers: [RandomState; 2],
+    /// The key of a [`UserKey`]'s hashes.
+    hasher: RandomState,
     population: RwLock<Option<ServedPolicy>>,
     tombstones: RwLock<HashSet<UserId>>,
     warm: AtomicBool,
@@ -91,7 +94,7 @@ impl Default for PolicyCache {
     fn default() -> Self {
         Self {
             shards: (0..SHARDS).map(|_| Shard::default()).collect(),
-            hashers: [RandomState::new(), RandomState::new()],
+            hasher: RandomState::new(),
             population: RwLock::default(),
             tombstones: RwLock::default(),
             warm: AtomicBool::new(false),
@@ -169,10 +172,11 @@ impl PolicyCache {
     }
 
     fn key(&self, user: &str) -> UserKey {
-        let [probe, check] = &self.hashers;
+        // Two inputs under one key, not one input under two: `RandomState::new` derives the
+        // keys of a thread's successive states from each other.
         UserKey {
-            probe: probe.hash_one(user),
-            check: check.hash_one(user),
+            probe: self.hasher.hash_one(user),
+            check: self.hasher.hash_one((user, CHECK_TAG)),
         }
     }
 
