@@ -12,13 +12,13 @@ use std::convert::Infallible;
 use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 use axum::extract::Request;
 use axum::http::{Method, StatusCode};
 use axum::response::Response;
-use tokio::sync::Semaphore;
 use tower::{Layer, Service};
 
 use super::auth;
@@ -35,10 +35,36 @@ pub struct Edge {
     route: &'static str,
 }
 
+/// What the routes share: the count of requests in progress and the limits.
+///
+/// A counter, not a semaphore: requests never wait for a place, and releasing a tokio
+/// semaphore permit locks its waiter list, one more lock both request threads take for every
+/// request.
 struct Limits {
-    /// One permit per request in progress; none left means shed.
-    permits: Semaphore,
+    in_flight: AtomicUsize,
+    max_concurrent: usize,
     request_timeout: Duration,
+}
+
+impl Limits {
+    /// A place for one more request, unless `max_concurrent` are in progress.
+    fn enter(&self) -> Option<Place<'_>> {
+        self.in_flight
+            .fetch_update(Ordering::Acquire, Ordering::Relaxed, |n| {
+                (n < self.max_concurrent).then_some(n + 1)
+            })
+            .ok()
+            .map(|_| Place(&self.in_flight))
+    }
+}
+
+/// A request's place under the limit, given back when it is answered or dropped.
+struct Place<'a>(&'a AtomicUsize);
+
+impl Drop for Place<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Release);
+    }
 }
 
 impl Edge {
@@ -47,7 +73,8 @@ impl Edge {
         Self {
             app,
             limits: Arc::new(Limits {
-                permits: Semaphore::new(max_concurrent.clamp(1, Semaphore::MAX_PERMITS)),
+                in_flight: AtomicUsize::new(0),
+                max_concurrent: max_concurrent.max(1),
                 request_timeout,
             }),
             route: "",
@@ -104,8 +131,8 @@ where
 }
 
 /// Sheds the request at once with `503` when the service is at capacity, else authenticates
-/// and authorises it, runs the handler under the timeout, and counts and times the answer
-/// by its route template.
+/// and authorises it, runs the handler until the request timeout (counted from here), and
+/// counts and times the answer by its route template.
 async fn guard<S>(edge: &Edge, request: Request, mut inner: S) -> Response
 where
     S: Service<Request, Response = Response, Error = Infallible>,
@@ -113,13 +140,13 @@ where
     let started = Instant::now();
     let route = edge.route;
     let method = static_method(request.method());
-    let response = match edge.limits.permits.try_acquire() {
-        Err(_) => problem_response(
+    let response = match edge.limits.enter() {
+        None => problem_response(
             StatusCode::SERVICE_UNAVAILABLE,
             "the service is at capacity; retry shortly".into(),
             None,
         ),
-        Ok(_permit) => match auth::admit(&edge.app, route, request).await {
+        Some(_place) => match auth::admit(&edge.app, route, request).await {
             Err(refused) => refused,
             Ok(request) => {
                 let handled = async {
@@ -128,9 +155,9 @@ where
                         Err(never) => match never {},
                     }
                 };
-                match tokio::time::timeout(edge.limits.request_timeout, handled).await {
-                    Ok(response) => response,
-                    Err(_) => problem_response(
+                match within(started + edge.limits.request_timeout, handled).await {
+                    Some(response) => response,
+                    None => problem_response(
                         StatusCode::SERVICE_UNAVAILABLE,
                         "the request took too long; retry shortly".into(),
                         None,
@@ -141,6 +168,20 @@ where
     };
     count(&edge.app, method, route, &response, started);
     response
+}
+
+/// The output of `work`, unless `deadline` passes first.
+///
+/// Most requests are answered on their first poll (the body arrives with the head), and a
+/// tokio timer takes the runtime's one timer lock when it is dropped, registered or not: one
+/// more lock both request threads took for every request. So the timer is only set for
+/// work that has to wait.
+async fn within<F: Future>(deadline: Instant, work: F) -> Option<F::Output> {
+    let mut work = std::pin::pin!(work);
+    match std::future::poll_fn(|cx| Poll::Ready(work.as_mut().poll(cx))).await {
+        Poll::Ready(output) => Some(output),
+        Poll::Pending => tokio::time::timeout_at(deadline.into(), work).await.ok(),
+    }
 }
 
 /// The label of requests that matched no route, in metrics.
@@ -187,5 +228,56 @@ fn static_method(method: &Method) -> &'static str {
         Method::PUT => "PUT",
         Method::PATCH => "PATCH",
         _ => "other",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn places_run_out_at_the_limit_and_come_back_when_dropped() {
+        let limits = Limits {
+            in_flight: AtomicUsize::new(0),
+            max_concurrent: 2,
+            request_timeout: Duration::from_secs(1),
+        };
+        let first = limits.enter();
+        let second = limits.enter();
+        assert!(first.is_some() && second.is_some());
+        assert!(limits.enter().is_none(), "a third request is shed");
+        assert_eq!(
+            limits.in_flight.load(Ordering::Relaxed),
+            2,
+            "a shed request holds none"
+        );
+        drop(first);
+        assert!(limits.enter().is_some(), "a freed place is taken again");
+        assert_eq!(limits.in_flight.load(Ordering::Relaxed), 1);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn work_ready_at_once_is_answered_even_past_its_deadline() {
+        let past = Instant::now() - Duration::from_secs(5);
+        assert_eq!(within(past, async { 7 }).await, Some(7));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn waiting_work_ends_at_its_deadline_and_not_before() {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        let slow = async {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            "done"
+        };
+        assert_eq!(within(deadline, slow).await, Some("done"));
+        let stalled = std::future::pending::<()>();
+        let before = tokio::time::Instant::now();
+        assert_eq!(within(deadline, stalled).await, None);
+        let waited = tokio::time::Instant::now() - before;
+        // Only what was left of the 2 s (tokio's timer rounds up to the next millisecond).
+        assert!(
+            (Duration::from_secs(1)..Duration::from_millis(1010)).contains(&waited),
+            "waited {waited:?}"
+        );
     }
 }
