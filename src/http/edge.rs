@@ -11,8 +11,8 @@
 use std::convert::Infallible;
 use std::future::Future;
 use std::pin::Pin;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
@@ -24,6 +24,7 @@ use tower::{Layer, Service};
 use super::auth;
 use super::error::problem_response;
 use crate::app::AppState;
+use crate::metrics::RequestSeries;
 
 /// The state of a route's guard ([`Guarded`]): the services, the limits of the HTTP edge,
 /// and the route it guards (each route gets its own guard, so nothing has to look the
@@ -33,6 +34,17 @@ pub struct Edge {
     app: AppState,
     limits: Arc<Limits>,
     route: &'static str,
+    /// The latency series of the route's first successful answer, which nearly every later
+    /// answer shares, held so that counting those needs no lookup.
+    usual: OnceLock<Usual>,
+}
+
+/// A method and status, and their latency series on the guard's route.
+#[derive(Clone)]
+struct Usual {
+    method: &'static str,
+    status: u16,
+    series: RequestSeries,
 }
 
 /// What the routes share: the count of requests in progress and the limits.
@@ -78,6 +90,7 @@ impl Edge {
                 request_timeout,
             }),
             route: "",
+            usual: OnceLock::new(),
         }
     }
 
@@ -85,6 +98,7 @@ impl Edge {
     pub fn at(&self, template: &'static str) -> Self {
         Self {
             route: template,
+            usual: OnceLock::new(),
             ..self.clone()
         }
     }
@@ -166,7 +180,28 @@ where
             }
         },
     };
-    count(&edge.app, method, route, &response, started);
+    let status = response.status();
+    match edge.usual.get() {
+        Some(usual) if usual.method == method && usual.status == status.as_u16() => {
+            let elapsed = started.elapsed();
+            usual.series.observe(elapsed);
+            log(method, route, status.as_u16(), elapsed);
+        }
+        _ => {
+            if status.is_success() && edge.usual.get().is_none() {
+                let series = edge
+                    .app
+                    .metrics
+                    .request_series(method, route, status.as_u16());
+                let _ = edge.usual.set(Usual {
+                    method,
+                    status: status.as_u16(),
+                    series,
+                });
+            }
+            count(&edge.app, method, route, &response, started);
+        }
+    }
     response
 }
 
@@ -209,6 +244,10 @@ fn count(
     let status = response.status().as_u16();
     let elapsed = started.elapsed();
     app.metrics.record_request(method, route, status, elapsed);
+    log(method, route, status, elapsed);
+}
+
+fn log(method: &'static str, route: &'static str, status: u16, elapsed: Duration) {
     tracing::debug!(
         method,
         route,

@@ -53,6 +53,17 @@ pub struct Metrics {
     write_batch: Histogram,
 }
 
+/// One (method, route, status) latency series, as [`Metrics::request_series`] hands it out.
+#[derive(Clone)]
+pub struct RequestSeries(LatencyHistogram);
+
+impl RequestSeries {
+    /// Counts one request and its latency.
+    pub fn observe(&self, elapsed: Duration) {
+        self.0.observe(elapsed);
+    }
+}
+
 impl Default for Metrics {
     fn default() -> Self {
         let mut registry = Registry::with_prefix("tactician");
@@ -121,13 +132,26 @@ impl Metrics {
         status: u16,
         elapsed: Duration,
     ) {
-        self.latency
-            .get_or_create(&RequestLabels {
-                method,
-                route,
-                status,
-            })
-            .observe(elapsed);
+        self.request_series(method, route, status).observe(elapsed);
+    }
+
+    /// The latency series of requests with these labels, to record into without looking it
+    /// up (the family's lookup takes a lock all request threads share).
+    pub fn request_series(
+        &self,
+        method: &'static str,
+        route: &'static str,
+        status: u16,
+    ) -> RequestSeries {
+        RequestSeries(
+            self.latency
+                .get_or_create(&RequestLabels {
+                    method,
+                    route,
+                    status,
+                })
+                .clone(),
+        )
     }
 
     /// Counts one decision.

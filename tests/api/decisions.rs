@@ -93,6 +93,11 @@ async fn decisions_and_requests_are_counted_by_source_route_and_status() {
     };
     let decisions = r#"route="/v1/users/{user_id}/decisions""#;
     assert_eq!(requests(decisions).await, 3.0);
+    // The route's first success holds its series; later ones and other statuses still count.
+    assert_eq!(
+        requests(r#"route="/v1/users/{user_id}/decisions",status="200""#).await,
+        2.0
+    );
     assert_eq!(
         app.metric_with(
             "tactician_http_request_duration_seconds_count",
