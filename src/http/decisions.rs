@@ -109,7 +109,7 @@ pub async fn decide(
     };
     let decision = state.decider.decide(&user, context, explore).await?;
     state.metrics.record_decision(decision.policy.source);
-    json::sized(&decision, DECISION_BYTES)
+    json::written(DECISION_BYTES, |out| json::write_decision(out, &decision))
 }
 
 /// The common case, a valid body, parsed straight into its fields; `None` for anything else,
@@ -176,7 +176,7 @@ pub async fn batch(
             .record_decisions(source, by_source[source as usize]);
     }
     let capacity = 16 + decisions.len() * (DECISION_BYTES + 1);
-    json::sized(&BatchResponse { decisions }, capacity)
+    json::written(capacity, |out| json::write_batch(out, &decisions))
 }
 
 /// A valid batch parsed straight into its queries; `None` for anything else, which

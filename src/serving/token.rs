@@ -86,23 +86,32 @@ impl TokenKey {
 
     /// The decision id of `claims` for `user`.
     pub fn issue(&self, user: &UserId, c: &DecisionClaims) -> String {
-        let mut bytes = Vec::with_capacity(PAYLOAD + TAG);
-        bytes.push(FORMAT);
-        bytes.extend_from_slice(&c.issued_ms.to_be_bytes());
-        bytes.extend_from_slice(&c.nonce.to_be_bytes());
-        for v in c.context.values() {
-            bytes.extend_from_slice(&v.to_be_bytes());
-        }
         let source = match c.source {
             PolicySource::Personal => 0,
             PolicySource::Population => 1,
             PolicySource::Default => 2,
         };
         let flags = (c.action.index() as u8) | (u8::from(c.explored) << 1) | (source << 2);
-        bytes.push(flags);
-        bytes.extend_from_slice(&c.model_version.unwrap_or(-1).to_be_bytes());
-        let tag = self.tag(&bytes, user);
-        bytes.extend_from_slice(&tag);
+        let [front, rear, speed] = c.context.values().map(f64::to_be_bytes);
+        // On the stack: one allocation a decision fewer, for the id's text only.
+        let mut bytes = [0u8; PAYLOAD + TAG];
+        let fields: [&[u8]; 8] = [
+            &[FORMAT],
+            &c.issued_ms.to_be_bytes(),
+            &c.nonce.to_be_bytes(),
+            &front,
+            &rear,
+            &speed,
+            &[flags],
+            &c.model_version.unwrap_or(-1).to_be_bytes(),
+        ];
+        let mut at = 0;
+        for field in fields {
+            bytes[at..at + field.len()].copy_from_slice(field);
+            at += field.len();
+        }
+        let tag = self.tag(&bytes[..PAYLOAD], user);
+        bytes[PAYLOAD..].copy_from_slice(&tag);
         URL_SAFE_NO_PAD.encode(bytes)
     }
 
