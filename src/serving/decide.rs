@@ -58,7 +58,51 @@ pub struct Decider {
     cache: Arc<PolicyCache>,
     store: Arc<dyn Store>,
     key: TokenKey,
-    nonce: AtomicU64,
+    nonces: Nonces,
+}
+
+/// Distinct nonce counter values, handed to each thread in blocks: one shared counter taken
+/// for every decision made its cache line travel between the request threads' cores.
+struct Nonces {
+    /// Tells this decider's blocks from another's in a thread's [`NONCE_BLOCK`] (tests run
+    /// several servers in one process).
+    id: u64,
+    next_block: AtomicU64,
+}
+
+/// Counter values a thread takes at once.
+const NONCES_PER_BLOCK: u64 = 256;
+
+thread_local! {
+    /// The thread's current block: whose (a [`Nonces::id`]), the next value, the block's end.
+    static NONCE_BLOCK: std::cell::Cell<(u64, u64, u64)> = const { std::cell::Cell::new((0, 0, 0)) };
+}
+
+impl Nonces {
+    fn new(seed: u64) -> Self {
+        static IDS: AtomicU64 = AtomicU64::new(1);
+        Self {
+            id: IDS.fetch_add(1, Ordering::Relaxed),
+            next_block: AtomicU64::new(seed),
+        }
+    }
+
+    /// A counter value no other call on this decider returns (until 2⁶⁴ of them).
+    fn take(&self) -> u64 {
+        NONCE_BLOCK.with(|block| {
+            let (id, next, end) = block.get();
+            let (next, end) = if id == self.id && next != end {
+                (next, end)
+            } else {
+                let start = self
+                    .next_block
+                    .fetch_add(NONCES_PER_BLOCK, Ordering::Relaxed);
+                (start, start.wrapping_add(NONCES_PER_BLOCK))
+            };
+            block.set((self.id, next.wrapping_add(1), end));
+            next
+        })
+    }
 }
 
 /// SplitMix64: turns the nonce counter into well-spread values.
@@ -90,7 +134,7 @@ impl Decider {
             cache,
             store,
             key,
-            nonce: AtomicU64::new(nonce_seed),
+            nonces: Nonces::new(nonce_seed),
         }
     }
 
@@ -130,7 +174,7 @@ impl Decider {
         explore: bool,
     ) -> Result<Decision, StoreError> {
         let served = self.policy_for(user).await?;
-        let nonce = mix(self.nonce.fetch_add(1, Ordering::Relaxed));
+        let nonce = mix(self.nonces.take());
         let scores: Option<Scores> = served.map(|(_, p)| p.policy.scores(&context));
         let policy_action = scores.map_or(Action::LaneKeep, |s| s.decision());
         let action = if explore {
@@ -166,5 +210,59 @@ impl Decider {
                 model_version,
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashSet;
+
+    use super::*;
+
+    #[test]
+    fn one_thread_takes_the_counter_in_order_even_between_two_deciders() {
+        let a = Nonces::new(1000);
+        let b = Nonces::new(1000);
+        let mut from_a = Vec::new();
+        for _ in 0..600 {
+            from_a.push(a.take());
+            // Another decider on the same thread must not take from `a`'s block, nor reuse it.
+            assert!(b.take() >= 1000);
+        }
+        // `b` took each of `a`'s blocks back on this thread, so `a` restarts a block each time:
+        // still distinct, and each value is the start of a block of its own.
+        let distinct: HashSet<_> = from_a.iter().collect();
+        assert_eq!(distinct.len(), from_a.len());
+        let alone = Nonces::new(7);
+        let run: Vec<u64> = (0..600).map(|_| alone.take()).collect();
+        assert_eq!(
+            run,
+            (7..607).collect::<Vec<_>>(),
+            "one thread: the counter in order"
+        );
+    }
+
+    #[test]
+    fn threads_never_take_the_same_value() {
+        let nonces = Arc::new(Nonces::new(u64::MAX - 1000));
+        let taken: Vec<Vec<u64>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..4)
+                .map(|_| {
+                    let nonces = Arc::clone(&nonces);
+                    scope.spawn(move || (0..5000).map(|_| nonces.take()).collect::<Vec<_>>())
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("no panic"))
+                .collect()
+        });
+        let all: Vec<u64> = taken.into_iter().flatten().collect();
+        let distinct: HashSet<_> = all.iter().collect();
+        assert_eq!(
+            distinct.len(),
+            20_000,
+            "the counter wrapped past u64::MAX too"
+        );
     }
 }
