@@ -13,8 +13,7 @@
 pub mod registry;
 pub mod token;
 
-use std::sync::Arc;
-
+use compact_str::CompactString;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::ids::UserId;
@@ -71,8 +70,10 @@ pub enum Principal {
     Anonymous,
     /// A valid token.
     Token {
-        /// Its id (shared: it keys the rate limiter on every request).
-        id: Arc<str>,
+        /// Its id, which keys the rate limiter. Held inline (ids are 12 characters, the
+        /// environment's admin token's 9): an `Arc` shared by every request on the token made
+        /// each one write the count's cache line, from both request threads.
+        id: CompactString,
         /// Its role.
         role: Role,
         /// The user an `hmi` token is bound to.

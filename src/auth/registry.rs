@@ -3,8 +3,10 @@
 //! [`REFRESH_INTERVAL`].
 
 use std::collections::HashMap;
-use std::sync::{Arc, RwLock};
+use std::sync::RwLock;
 use std::time::Duration;
+
+use compact_str::CompactString;
 
 use super::token::{matches, split};
 use super::{Principal, Role};
@@ -35,7 +37,7 @@ pub enum AuthError {
 /// An active token as requests need it.
 struct Active {
     /// Shared with every [`Principal`] it authenticates.
-    id: Arc<str>,
+    id: CompactString,
     record: TokenRecord,
 }
 
@@ -105,7 +107,7 @@ impl TokenRegistry {
         });
         let token = found.ok_or(AuthError::Invalid)?;
         Ok(Principal::Token {
-            id: Arc::clone(&token.id),
+            id: token.id.clone(),
             role: token.record.role,
             user: token.record.user_id.clone(),
         })
@@ -129,7 +131,7 @@ impl TokenRegistry {
             .into_iter()
             .filter(|t| t.revoked_at.is_none())
             .map(|t| {
-                let id = Arc::from(t.id.as_str());
+                let id = CompactString::new(&t.id);
                 (t.id.clone(), Active { id, record: t })
             })
             .collect();

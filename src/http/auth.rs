@@ -4,12 +4,12 @@
 
 use std::collections::HashMap;
 use std::num::NonZeroU32;
-use std::sync::Arc;
 
 use axum::RequestPartsExt;
 use axum::extract::{Path, Request};
 use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::response::Response;
+use compact_str::CompactString;
 use governor::{DefaultKeyedRateLimiter, Quota, RateLimiter};
 
 use super::error::problem_response;
@@ -20,7 +20,7 @@ use crate::domain::ids::UserId;
 
 /// Requests per second allowed to each token, with a burst of the same size.
 pub struct TokenRateLimit {
-    limiter: DefaultKeyedRateLimiter<Arc<str>>,
+    limiter: DefaultKeyedRateLimiter<CompactString>,
 }
 
 impl TokenRateLimit {
@@ -32,7 +32,7 @@ impl TokenRateLimit {
         })
     }
 
-    fn check(&self, key: &Arc<str>) -> bool {
+    fn check(&self, key: &CompactString) -> bool {
         self.limiter.check_key(key).is_ok()
     }
 }
