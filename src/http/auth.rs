@@ -2,18 +2,16 @@
 //! or anonymous while no token exists on loopback), whether their role may call this route,
 //! and the per-token rate limit.
 
-use std::collections::HashMap;
 use std::num::NonZeroU32;
 
-use axum::RequestPartsExt;
-use axum::extract::{Path, Request};
+use axum::extract::Request;
 use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::response::Response;
 use compact_str::CompactString;
 use governor::{DefaultKeyedRateLimiter, Quota, RateLimiter};
 
 use super::error::problem_response;
-use super::extract::raw_user_segment;
+use super::extract::user_segment;
 use crate::app::AppState;
 use crate::auth::{Permission, Principal};
 use crate::domain::ids::UserId;
@@ -63,31 +61,19 @@ fn unauthorized(detail: String) -> Response {
 
 /// Lets the request through, or answers `401`, `403` or `429`. Runs after routing (see
 /// [`super::edge::Edge`]), so it knows the route template.
-pub async fn admit(state: &AppState, route: &str, request: Request) -> Result<Request, Response> {
-    let (mut parts, body) = request.into_parts();
-    let decoded;
-    let user = if route.contains("{user_id}") {
-        let raw = raw_user_segment(parts.uri.path()).unwrap_or("");
-        if raw.contains('%') {
-            decoded = parts
-                .extract::<Path<HashMap<String, String>>>()
-                .await
-                .ok()
-                .and_then(|mut p| p.remove("user_id"));
-            decoded.as_deref()
-        } else {
-            Some(raw)
-        }
-        .filter(|u| UserId::check(u).is_ok())
+pub fn admit(state: &AppState, route: &str, request: &Request) -> Result<(), Response> {
+    let segment = if route.contains("{user_id}") {
+        user_segment(request.uri().path())
     } else {
         None
     };
-    let needed = permission(&parts.method, route, user);
+    let user = segment.as_deref().filter(|u| UserId::check(u).is_ok());
+    let needed = permission(request.method(), route, user);
     if needed == Permission::Public {
-        return Ok(Request::from_parts(parts, body));
+        return Ok(());
     }
-    let header = parts
-        .headers
+    let header = request
+        .headers()
         .get(header::AUTHORIZATION)
         .map(|v| v.to_str().unwrap_or("\u{0}"));
     let principal = state
@@ -99,7 +85,7 @@ pub async fn admit(state: &AppState, route: &str, request: Request) -> Result<Re
             Principal::Token { role, .. } => format!(
                 "a {} token may not call {} {route}",
                 role.as_str(),
-                parts.method
+                request.method()
             ),
             Principal::Anonymous => "not allowed".to_string(),
         };
@@ -117,5 +103,5 @@ pub async fn admit(state: &AppState, route: &str, request: Request) -> Result<Re
             .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
         return Err(r);
     }
-    Ok(Request::from_parts(parts, body))
+    Ok(())
 }

@@ -59,23 +59,18 @@ struct Limits {
 }
 
 impl Limits {
-    /// A place for one more request, unless `max_concurrent` are in progress.
-    fn enter(&self) -> Option<Place<'_>> {
+    /// Takes a place for one more request, unless `max_concurrent` are in progress.
+    fn enter(&self) -> bool {
         self.in_flight
             .fetch_update(Ordering::Acquire, Ordering::Relaxed, |n| {
                 (n < self.max_concurrent).then_some(n + 1)
             })
-            .ok()
-            .map(|_| Place(&self.in_flight))
+            .is_ok()
     }
-}
 
-/// A request's place under the limit, given back when it is answered or dropped.
-struct Place<'a>(&'a AtomicUsize);
-
-impl Drop for Place<'_> {
-    fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::Release);
+    /// Gives a place back.
+    fn leave(&self) {
+        self.in_flight.fetch_sub(1, Ordering::Release);
     }
 }
 
@@ -124,8 +119,8 @@ pub struct Guarded<S> {
 
 impl<S> Service<Request> for Guarded<S>
 where
-    S: Service<Request, Response = Response, Error = Infallible> + Clone + Send + 'static,
-    S::Future: Send,
+    S: Service<Request, Response = Response, Error = Infallible> + Send + 'static,
+    S::Future: Send + 'static,
 {
     type Response = Response;
     type Error = Infallible;
@@ -135,74 +130,91 @@ where
         self.inner.poll_ready(cx)
     }
 
+    /// Sheds the request at once with `503` when the service is at capacity, else
+    /// authenticates and authorises it and hands it to the route, whose answer it then
+    /// awaits until the request timeout (counted from here); it counts and times every
+    /// answer by its route template. Everything before the handler runs here, before the
+    /// future: the route is called as soon as it is polled ready, with no copy of it kept
+    /// for later, and a refused request costs no handler future.
     fn call(&mut self, request: Request) -> Self::Future {
-        // The service that was polled ready serves this request; its clone the next one.
-        let ready = self.inner.clone();
-        let inner = std::mem::replace(&mut self.inner, ready);
-        let edge = Arc::clone(&self.edge);
-        Box::pin(async move { Ok(guard(&edge, request, inner).await) })
+        let started = Instant::now();
+        let method = static_method(request.method());
+        let refused = match Place::take(&self.edge) {
+            None => Err(problem_response(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "the service is at capacity; retry shortly".into(),
+                None,
+            )),
+            Some(place) => match auth::admit(&self.edge.app, self.edge.route, &request) {
+                Err(refused) => Err(refused),
+                Ok(()) => Ok(place),
+            },
+        };
+        let place = match refused {
+            Ok(place) => place,
+            Err(response) => {
+                count_answer(&self.edge, method, &response, started);
+                return Box::pin(std::future::ready(Ok(response)));
+            }
+        };
+        let handled = self.inner.call(request);
+        let deadline = started + self.edge.limits.request_timeout;
+        Box::pin(async move {
+            let response = match within(deadline, handled).await {
+                Some(Ok(response)) => response,
+                Some(Err(never)) => match never {},
+                None => problem_response(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    "the request took too long; retry shortly".into(),
+                    None,
+                ),
+            };
+            count_answer(&place.0, method, &response, started);
+            Ok(response)
+        })
     }
 }
 
-/// Sheds the request at once with `503` when the service is at capacity, else authenticates
-/// and authorises it, runs the handler until the request timeout (counted from here), and
-/// counts and times the answer by its route template.
-async fn guard<S>(edge: &Edge, request: Request, mut inner: S) -> Response
-where
-    S: Service<Request, Response = Response, Error = Infallible>,
-{
-    let started = Instant::now();
-    let route = edge.route;
-    let method = static_method(request.method());
-    let response = match edge.limits.enter() {
-        None => problem_response(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "the service is at capacity; retry shortly".into(),
-            None,
-        ),
-        Some(_place) => match auth::admit(&edge.app, route, request).await {
-            Err(refused) => refused,
-            Ok(request) => {
-                let handled = async {
-                    match inner.call(request).await {
-                        Ok(response) => response,
-                        Err(never) => match never {},
-                    }
-                };
-                match within(started + edge.limits.request_timeout, handled).await {
-                    Some(response) => response,
-                    None => problem_response(
-                        StatusCode::SERVICE_UNAVAILABLE,
-                        "the request took too long; retry shortly".into(),
-                        None,
-                    ),
-                }
-            }
-        },
-    };
+/// A request's place under the concurrency limit, given back when it is answered or dropped.
+struct Place(Arc<Edge>);
+
+impl Place {
+    fn take(edge: &Arc<Edge>) -> Option<Self> {
+        edge.limits.enter().then(|| Self(Arc::clone(edge)))
+    }
+}
+
+impl Drop for Place {
+    fn drop(&mut self) {
+        self.0.limits.leave();
+    }
+}
+
+/// Counts and times an answer of the guard's route: into the route's usual series when it
+/// is one, else by looking its series up (and holding it, for the route's first success).
+fn count_answer(edge: &Edge, method: &'static str, response: &Response, started: Instant) {
     let status = response.status();
     match edge.usual.get() {
         Some(usual) if usual.method == method && usual.status == status.as_u16() => {
             let elapsed = started.elapsed();
             usual.series.observe(elapsed);
-            log(method, route, status.as_u16(), elapsed);
+            log(method, edge.route, status.as_u16(), elapsed);
         }
         _ => {
             if status.is_success() && edge.usual.get().is_none() {
                 let series = edge
                     .app
                     .metrics
-                    .request_series(method, route, status.as_u16());
+                    .request_series(method, edge.route, status.as_u16());
                 let _ = edge.usual.set(Usual {
                     method,
                     status: status.as_u16(),
                     series,
                 });
             }
-            count(&edge.app, method, route, &response, started);
+            count(&edge.app, method, edge.route, response, started);
         }
     }
-    response
 }
 
 /// The output of `work`, unless `deadline` passes first.
@@ -275,24 +287,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn places_run_out_at_the_limit_and_come_back_when_dropped() {
+    fn places_run_out_at_the_limit_and_come_back_when_given_back() {
         let limits = Limits {
             in_flight: AtomicUsize::new(0),
             max_concurrent: 2,
             request_timeout: Duration::from_secs(1),
         };
-        let first = limits.enter();
-        let second = limits.enter();
-        assert!(first.is_some() && second.is_some());
-        assert!(limits.enter().is_none(), "a third request is shed");
+        assert!(limits.enter() && limits.enter());
+        assert!(!limits.enter(), "a third request is shed");
         assert_eq!(
             limits.in_flight.load(Ordering::Relaxed),
             2,
             "a shed request holds none"
         );
-        drop(first);
-        assert!(limits.enter().is_some(), "a freed place is taken again");
-        assert_eq!(limits.in_flight.load(Ordering::Relaxed), 1);
+        limits.leave();
+        assert!(limits.enter(), "a freed place is taken again");
+        assert_eq!(limits.in_flight.load(Ordering::Relaxed), 2);
     }
 
     #[tokio::test(start_paused = true)]

@@ -1,7 +1,9 @@
 //! Our own extractors, so that every malformed request gets the same problem+json shape.
 
 use axum::body::Bytes;
-use axum::extract::{FromRequest, FromRequestParts, Path, Request};
+use std::borrow::Cow;
+
+use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::header;
 use axum::http::request::Parts;
 use serde_json::Value;
@@ -95,11 +97,22 @@ impl<S: Send + Sync, const LIMIT: usize> FromRequest<S> for RawJson<LIMIT> {
     }
 }
 
-/// The `{user_id}` segment as sent: the fourth of every `/v1/users/{user_id}…` route. Valid
-/// ids need no percent-encoding, so only an encoded one needs the (allocating) `Path`
-/// extractor to decode it.
-pub fn raw_user_segment(path: &str) -> Option<&str> {
+/// The `{user_id}` segment as sent: the fourth of every `/v1/users/{user_id}…` route.
+fn raw_user_segment(path: &str) -> Option<&str> {
     path.split('/').nth(3)
+}
+
+/// The `{user_id}` segment percent-decoded, as axum's `Path` decodes it (the same crate
+/// call); `None` when the path has no such segment or it does not decode to UTF-8. The
+/// route guard and the handlers both read the user from here, so they cannot disagree on
+/// whom a request names. Valid ids need no encoding: only an encoded one allocates.
+pub fn user_segment(path: &str) -> Option<Cow<'_, str>> {
+    let raw = raw_user_segment(path)?;
+    if raw.contains('%') {
+        percent_encoding::percent_decode_str(raw).decode_utf8().ok()
+    } else {
+        Some(Cow::Borrowed(raw))
+    }
 }
 
 /// The `{user_id}` path segment, checked: `422` when it breaks the id rules.
@@ -108,20 +121,14 @@ pub struct UserPath(pub UserId);
 impl<S: Send + Sync> FromRequestParts<S> for UserPath {
     type Rejection = ApiError;
 
-    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
-        if let Some(raw) = raw_user_segment(parts.uri.path()).filter(|r| !r.contains('%')) {
-            return UserId::parse(raw)
-                .map(UserPath)
-                .map_err(|e| ApiError::field("/user_id", e.detail));
-        }
-        let Path(raw) = Path::<String>::from_request_parts(parts, state)
-            .await
-            .map_err(|e| {
-                ApiError::field(
-                    "/user_id",
-                    format!("user_id is not a valid path segment: {}", e.body_text()),
-                )
-            })?;
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, ApiError> {
+        let raw = user_segment(parts.uri.path()).ok_or_else(|| {
+            ApiError::field(
+                "/user_id",
+                "user_id is not a valid path segment: it is not UTF-8 once percent-decoded"
+                    .to_string(),
+            )
+        })?;
         UserId::parse(&raw)
             .map(UserPath)
             .map_err(|e| ApiError::field("/user_id", e.detail))

@@ -156,6 +156,48 @@ async fn every_endpoint_allows_exactly_the_roles_of_the_table() {
 }
 
 #[tokio::test]
+async fn a_percent_encoded_user_id_names_the_same_user_to_the_guard_and_the_handler() {
+    let app = spawn_app().await;
+    let (_, admin) = create_token(&app, None, json!({"role": "admin", "name": "root"})).await;
+    let (_, hmi) = create_token(&app, Some(&admin), json!({"role": "hmi", "user_id": "u1"})).await;
+    let feedback = json!({"reward": 1, "context": ctx(50.0, 30.0, 90.0), "action": "lane_keep"});
+    let post = Method::POST;
+    // "%75%31" is "u1": the token's own user, however the path spells it.
+    for path in ["/v1/users/%75%31/feedback", "/v1/users/u%31/feedback"] {
+        assert_eq!(
+            call(&app, &post, path, Some(&feedback), Some(&hmi)).await,
+            StatusCode::CREATED,
+            "{path}"
+        );
+    }
+    // "%75%32" is "u2": another user's, refused.
+    assert_eq!(
+        call(
+            &app,
+            &post,
+            "/v1/users/%75%32/feedback",
+            Some(&feedback),
+            Some(&hmi)
+        )
+        .await,
+        StatusCode::FORBIDDEN
+    );
+    let (_, model) = app.get_with("/v1/users/u1/model", &admin).await;
+    assert_eq!(model["feedback_events"], 2, "both landed for u1");
+    let answer = app
+        .client
+        .post(app.url("/v1/users/%75%31/decisions"))
+        .bearer_auth(&admin)
+        .json(&json!({"context": ctx(50.0, 30.0, 90.0)}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(answer.status(), StatusCode::OK);
+    let decision: Value = answer.json().await.unwrap();
+    assert_eq!(decision["user_id"], "u1");
+}
+
+#[tokio::test]
 async fn bad_authorization_headers_are_refused_with_a_bearer_challenge() {
     let app = spawn_app().await;
     let (_, admin) = create_token(&app, None, json!({"role": "admin"})).await;
