@@ -86,7 +86,11 @@ pub fn write_batch(out: &mut Vec<u8>, decisions: &[Decision]) -> Result<(), serd
 /// A JSON string: as it is when nothing in it needs escaping (ids never do), else through
 /// serde_json.
 fn string(out: &mut Vec<u8>, s: &str) -> Result<(), serde_json::Error> {
-    if s.bytes().all(|b| b >= 0x20 && b != b'"' && b != b'\\') {
+    // A fold rather than `all`: without the early exit the check runs on whole vectors.
+    let plain = s.bytes().fold(true, |plain, b| {
+        plain & (b >= 0x20) & (b != b'"') & (b != b'\\')
+    });
+    if plain {
         out.push(b'"');
         out.extend_from_slice(s.as_bytes());
         out.push(b'"');
