@@ -107,7 +107,16 @@ fn decision_parts(c: &mut Criterion) {
     g.bench_function("decision_id", |b| {
         b.iter(|| key.issue(black_box(&ids[7]), black_box(&claims)))
     });
+    // The handler's answer (written by hand) against serde's derive, its baseline.
     g.bench_function("json_answer", |b| {
+        b.iter(|| {
+            tactician::http::json::written(352, |out| {
+                tactician::http::json::write_decision(out, black_box(&decision))
+            })
+            .unwrap()
+        })
+    });
+    g.bench_function("json_answer_serde", |b| {
         b.iter(|| tactician::http::json::sized(black_box(&decision), 352).unwrap())
     });
     g.finish();
