@@ -36,7 +36,7 @@ pub enum AuthError {
 
 /// An active token as requests need it.
 struct Active {
-    /// Shared with every [`Principal`] it authenticates.
+    /// Copied into every [`Principal`] it authenticates (inline: no count to share).
     id: CompactString,
     record: TokenRecord,
 }

@@ -1,8 +1,8 @@
 //! Our own extractors, so that every malformed request gets the same problem+json shape.
 
-use axum::body::Bytes;
 use std::borrow::Cow;
 
+use axum::body::Bytes;
 use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::header;
 use axum::http::request::Parts;

@@ -220,19 +220,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn one_thread_takes_the_counter_in_order_even_between_two_deciders() {
+    fn a_thread_keeps_two_deciders_apart_and_one_alone_takes_the_counter_in_order() {
         let a = Nonces::new(1000);
-        let b = Nonces::new(1000);
-        let mut from_a = Vec::new();
+        let b = Nonces::new(5000);
+        let (mut from_a, mut from_b) = (Vec::new(), Vec::new());
         for _ in 0..600 {
             from_a.push(a.take());
-            // Another decider on the same thread must not take from `a`'s block, nor reuse it.
-            assert!(b.take() >= 1000);
+            from_b.push(b.take());
         }
-        // `b` took each of `a`'s blocks back on this thread, so `a` restarts a block each time:
-        // still distinct, and each value is the start of a block of its own.
-        let distinct: HashSet<_> = from_a.iter().collect();
-        assert_eq!(distinct.len(), from_a.len());
+        // Each decider's take replaces the thread's block, so here every take starts a block
+        // of its own: wasteful (only tests run two servers), but never a value twice.
+        for (name, values, seed) in [("a", &from_a, 1000), ("b", &from_b, 5000)] {
+            let distinct: HashSet<_> = values.iter().collect();
+            assert_eq!(distinct.len(), values.len(), "{name}");
+            assert!(
+                values.iter().all(|v| (v - seed) % NONCES_PER_BLOCK == 0),
+                "{name}: each from a fresh block of its own counter"
+            );
+        }
         let alone = Nonces::new(7);
         let run: Vec<u64> = (0..600).map(|_| alone.take()).collect();
         assert_eq!(

@@ -110,6 +110,7 @@ impl TokenKey {
             bytes[at..at + field.len()].copy_from_slice(field);
             at += field.len();
         }
+        debug_assert_eq!(at, PAYLOAD, "the fields fill the payload");
         let tag = self.tag(&bytes[..PAYLOAD], user);
         bytes[PAYLOAD..].copy_from_slice(&tag);
         URL_SAFE_NO_PAD.encode(bytes)
