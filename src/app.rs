@@ -191,7 +191,7 @@ pub async fn run(
         metrics,
         worker_notify: Arc::clone(&worker.notify),
         settings: Arc::new(HttpSettings {
-            decision_ttl_ms: (args.decision_ttl_secs * 1000) as i64,
+            decision_ttl_ms: crate::config::secs_as_millis(args.decision_ttl_secs),
         }),
         evaluation: Arc::new(EvaluationCache::default()),
         tokens,

@@ -204,8 +204,8 @@ impl ServeArgs {
         }
         Ok(WorkerSettings {
             timing: RetrainTiming {
-                debounce_ms: self.retrain_debounce_ms as i64,
-                max_delay_ms: self.retrain_max_delay_ms as i64,
+                debounce_ms: millis(self.retrain_debounce_ms),
+                max_delay_ms: millis(self.retrain_max_delay_ms),
             },
             gate: self.gate(),
             hyperparams,
@@ -218,11 +218,22 @@ impl ServeArgs {
             } else {
                 0
             },
-            population_interval_ms: (self.population_interval_secs * 1000) as i64,
+            population_interval_ms: secs_as_millis(self.population_interval_secs),
             population_max_events: self.population_max_events.max(1),
             poll_interval: Duration::from_secs(1),
         })
     }
+}
+
+/// A setting in ms as the store's and worker's clocks count (i64), saturating: an absurdly
+/// large value means "never", not a negative duration.
+fn millis(ms: u64) -> i64 {
+    i64::try_from(ms).unwrap_or(i64::MAX)
+}
+
+/// A setting in seconds, in ms as [`millis`] gives them.
+pub fn secs_as_millis(secs: u64) -> i64 {
+    millis(secs.saturating_mul(1000))
 }
 
 #[cfg(test)]
@@ -243,5 +254,19 @@ mod tests {
             .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(refused.contains("--write-batch-wait-ms"), "{refused}");
+    }
+
+    #[test]
+    fn settings_in_seconds_or_ms_saturate_instead_of_wrapping() {
+        assert_eq!(secs_as_millis(86_400), 86_400_000);
+        assert_eq!(secs_as_millis(u64::MAX), i64::MAX);
+        assert_eq!(millis(u64::MAX), i64::MAX);
+        let args = ServeArgs::parse_from([
+            "tactician",
+            "--retrain-max-delay-ms",
+            "18446744073709551615",
+        ]);
+        let worker = args.expect("parses").worker().expect("valid");
+        assert_eq!(worker.timing.max_delay_ms, i64::MAX);
     }
 }

@@ -158,7 +158,8 @@ where
             }
         };
         let handled = self.inner.call(request);
-        let deadline = started + self.edge.limits.request_timeout;
+        // `None` for a timeout too long to represent: no deadline, rather than a panic.
+        let deadline = started.checked_add(self.edge.limits.request_timeout);
         Box::pin(async move {
             let response = match within(deadline, handled).await {
                 Some(Ok(response)) => response,
@@ -217,17 +218,20 @@ fn count_answer(edge: &Edge, method: &'static str, response: &Response, started:
     }
 }
 
-/// The output of `work`, unless `deadline` passes first.
+/// The output of `work`, unless `deadline` (if any) passes first.
 ///
 /// Most requests are answered on their first poll (the body arrives with the head), and a
 /// tokio timer takes the runtime's one timer lock when it is dropped, registered or not: one
 /// more lock both request threads took for every request. So the timer is only set for
 /// work that has to wait.
-async fn within<F: Future>(deadline: Instant, work: F) -> Option<F::Output> {
+async fn within<F: Future>(deadline: Option<Instant>, work: F) -> Option<F::Output> {
     let mut work = std::pin::pin!(work);
     match std::future::poll_fn(|cx| Poll::Ready(work.as_mut().poll(cx))).await {
         Poll::Ready(output) => Some(output),
-        Poll::Pending => tokio::time::timeout_at(deadline.into(), work).await.ok(),
+        Poll::Pending => match deadline {
+            Some(deadline) => tokio::time::timeout_at(deadline.into(), work).await.ok(),
+            None => Some(work.await),
+        },
     }
 }
 
@@ -308,7 +312,7 @@ mod tests {
     #[tokio::test(start_paused = true)]
     async fn work_ready_at_once_is_answered_even_past_its_deadline() {
         let past = Instant::now() - Duration::from_secs(5);
-        assert_eq!(within(past, async { 7 }).await, Some(7));
+        assert_eq!(within(Some(past), async { 7 }).await, Some(7));
     }
 
     #[tokio::test(start_paused = true)]
@@ -318,15 +322,29 @@ mod tests {
             tokio::time::sleep(Duration::from_secs(1)).await;
             "done"
         };
-        assert_eq!(within(deadline, slow).await, Some("done"));
+        assert_eq!(within(Some(deadline), slow).await, Some("done"));
         let stalled = std::future::pending::<()>();
         let before = tokio::time::Instant::now();
-        assert_eq!(within(deadline, stalled).await, None);
+        assert_eq!(within(Some(deadline), stalled).await, None);
         let waited = tokio::time::Instant::now() - before;
         // Only what was left of the 2 s (tokio's timer rounds up to the next millisecond).
         assert!(
             (Duration::from_secs(1)..Duration::from_millis(1010)).contains(&waited),
             "waited {waited:?}"
         );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_timeout_too_long_to_represent_means_no_deadline() {
+        let never = Instant::now().checked_add(Duration::MAX);
+        assert_eq!(
+            never, None,
+            "the guard's deadline for --request-timeout-secs u64::MAX"
+        );
+        let slow = async {
+            tokio::time::sleep(Duration::from_secs(3600)).await;
+            "done"
+        };
+        assert_eq!(within(never, slow).await, Some("done"));
     }
 }

@@ -97,7 +97,7 @@ impl Worker {
                 return Ok(PopulationCheck::NotDue(None));
             }
             if let Some(last) = state.last_run_ms {
-                let due = last + self.settings.population_interval_ms;
+                let due = last.saturating_add(self.settings.population_interval_ms);
                 if due > now {
                     return Ok(PopulationCheck::NotDue(Some(due)));
                 }
@@ -146,7 +146,7 @@ impl Worker {
             Err(e) => {
                 tracing::error!(error = %e, "population training failed");
                 return Ok(PopulationCheck::NotDue(Some(
-                    now + self.settings.population_interval_ms,
+                    now.saturating_add(self.settings.population_interval_ms),
                 )));
             }
         };

@@ -612,6 +612,24 @@ async fn beyond_the_concurrency_limit_requests_are_shed_at_once_with_503() {
     let () = ok;
 }
 
+#[tokio::test]
+async fn settings_too_large_to_represent_serve_normally_instead_of_failing() {
+    let app = spawn_app_with(|a| {
+        a.request_timeout_secs = u64::MAX;
+        a.decision_ttl_secs = u64::MAX;
+        a.population_interval_secs = u64::MAX;
+    })
+    .await;
+    let decision = app.decide("u1", ctx(50.0, 30.0, 90.0), false).await;
+    let feedback = json!({"reward": 1, "decision_id": decision["decision_id"]});
+    let (status, body) = app.post("/v1/users/u1/feedback", &feedback).await;
+    assert_eq!(
+        status,
+        StatusCode::CREATED,
+        "the decision is still valid: {body}"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_that_outlasts_the_timeout_is_answered_503_and_counted() {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
