@@ -139,18 +139,18 @@ where
     fn call(&mut self, request: Request) -> Self::Future {
         let started = Instant::now();
         let method = static_method(request.method());
-        let refused = match Place::take(&self.edge) {
-            None => Err(problem_response(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "the service is at capacity; retry shortly".into(),
-                None,
-            )),
-            Some(place) => match auth::admit(&self.edge.app, self.edge.route, &request) {
-                Err(refused) => Err(refused),
-                Ok(()) => Ok(place),
-            },
-        };
-        let place = match refused {
+        let admitted = Place::take(&self.edge)
+            .ok_or_else(|| {
+                problem_response(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    "the service is at capacity; retry shortly".into(),
+                    None,
+                )
+            })
+            .and_then(|place| {
+                auth::admit(&self.edge.app, self.edge.route, &request).map(|()| place)
+            });
+        let place = match admitted {
             Ok(place) => place,
             Err(response) => {
                 count_answer(&self.edge, method, &response, started);
@@ -192,30 +192,29 @@ impl Drop for Place {
 }
 
 /// Counts and times an answer of the guard's route: into the route's usual series when it
-/// is one, else by looking its series up (and holding it, for the route's first success).
+/// is one, else into the series it looks up (held as the usual one if it is the route's
+/// first success).
 fn count_answer(edge: &Edge, method: &'static str, response: &Response, started: Instant) {
-    let status = response.status();
+    let status = response.status().as_u16();
+    let elapsed = started.elapsed();
     match edge.usual.get() {
-        Some(usual) if usual.method == method && usual.status == status.as_u16() => {
-            let elapsed = started.elapsed();
+        Some(usual) if usual.method == method && usual.status == status => {
             usual.series.observe(elapsed);
-            log(method, edge.route, status.as_u16(), elapsed);
         }
-        _ => {
-            if status.is_success() && edge.usual.get().is_none() {
-                let series = edge
-                    .app
-                    .metrics
-                    .request_series(method, edge.route, status.as_u16());
+        usual => {
+            let series = edge.app.metrics.request_series(method, edge.route, status);
+            series.observe(elapsed);
+            if usual.is_none() && response.status().is_success() {
+                // Another thread may have set it first; either series is the same one.
                 let _ = edge.usual.set(Usual {
                     method,
-                    status: status.as_u16(),
+                    status,
                     series,
                 });
             }
-            count(&edge.app, method, edge.route, response, started);
         }
     }
+    log(method, edge.route, status, elapsed);
 }
 
 /// The output of `work`, unless `deadline` (if any) passes first.

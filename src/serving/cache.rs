@@ -37,8 +37,9 @@ const SHARDS: usize = 32;
 /// A user id as the personal models are keyed: the SipHashes of it and of it with a tag,
 /// under a key drawn at random for each process. The map holds no copy of the id, so a
 /// lookup reads the table alone: with 100 000 users, following each entry's pointer to its
-/// id's bytes was a cache miss on every decision. Two ids share a key with probability about n² / 2¹²⁹ (10⁻²⁹ for
-/// 100 000 users), and without the process's keys no one can choose ids that do.
+/// id's bytes was a cache miss on every decision. Two ids share a key with probability
+/// about n² / 2¹²⁹ (10⁻²⁹ for 100 000 users), and without the process's keys no one can
+/// choose ids that do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct UserKey {
     /// Picks the shard (bits 32–36) and the slot in it (the others).
