@@ -27,18 +27,12 @@ ensure_wrk
 binaries=("$1" "$2")
 declare -a addresses server_pids
 for i in 0 1; do
+    bin=${binaries[$i]}   # what start_server runs
     cp "$fixture" "$work/s$i.db"
-    "${binaries[$i]}" migrate --database-url "sqlite://$work/s$i.db" > /dev/null
-    TACTICIAN_ADMIN_TOKEN=$TOKEN "${binaries[$i]}" serve --listen 127.0.0.1:0 --log-format json \
-        --database-url "sqlite://$work/s$i.db" 2> "$work/s$i.log" &
-    server_pids[$i]=$!; pids+=("$!")
-    address=""
-    until [ -n "$address" ]; do
-        sleep 0.05
-        address=$(grep -o '"address":"[^"]*"' "$work/s$i.log" | head -n 1 | cut -d'"' -f4 || true)
-    done
+    "$bin" migrate --database-url "sqlite://$work/s$i.db" > /dev/null
+    TACTICIAN_ADMIN_TOKEN=$TOKEN start_server "s$i"
     until curl -sf "http://$address/readyz" | grep -q '"models_loaded":true'; do sleep 0.1; done
-    addresses[$i]=$address
+    addresses[$i]=$address; server_pids[$i]=$server_pid
 done
 
 cpu_ticks() { awk '{print $14 + $15}' "/proc/$1/stat"; }
@@ -57,8 +51,6 @@ run() {
             if (r["shed"] + r["other"] + r["errors"] > 0) print "WARNING: answers other than 200/201" > "/dev/stderr"
             printf "%.0f %.2f %.2f\n", r["ok"] / (r["duration_us"] / 1e6), ticks / hz * 1e6 / r["ok"], wrk * 1e6 / r["ok"] }' <<< "$out"
 }
-
-median() { sort -g | awk 'NF { a[++n] = $1 } END { print (n % 2) ? a[(n + 1) / 2] : (a[n / 2] + a[n / 2 + 1]) / 2 }'; }
 
 run 0 > /dev/null; run 1 > /dev/null   # warm-up
 declare -a rps cpu wrkcpu

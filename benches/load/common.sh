@@ -35,6 +35,11 @@ start_server() {
     [ -n "$address" ] || { cat "$work/$name.log" >&2; echo "server $name did not start" >&2; exit 1; }
 }
 
+# median — of the numbers on stdin, one a line. Blank lines do not count: the lists the
+# scripts build start with a space, and counting the empty first entry made "the median of
+# three" the mean of the two smallest.
+median() { sort -g | awk 'NF { a[++n] = $1 } END { print (n % 2) ? a[(n + 1) / 2] : (a[n / 2] + a[n / 2 + 1]) / 2 }'; }
+
 rss_kib() { awk '/^VmRSS/ {print $2}' "/proc/$1/status"; }
 hwm_kib() { awk '/^VmHWM/ {print $2}' "/proc/$1/status"; }
 

@@ -22,10 +22,6 @@ export TOKEN="perf-admin-$(head -c 12 /dev/urandom | od -An -tx1 | tr -d ' \n')"
 lua="$load_root/benches/load"
 fixture="$load_root/target/bench/users-$USERS.db"
 
-# median — of the numbers on stdin, one a line. Blank lines do not count: the lists below start
-# with a space, and counting the empty first entry made "the median of three" the mean of the
-# two smallest.
-median() { sort -g | awk 'NF { a[++n] = $1 } END { print (n % 2) ? a[(n + 1) / 2] : (a[n / 2] + a[n / 2 + 1]) / 2 }'; }
 
 # wrk_run URL SCRIPT [wrk args…] — prints "<successful answers/s> <p99 ms>". Only 200 and 201
 # count: a run that got any other answer says so on stderr, so an error cannot pass for speed.
