@@ -231,7 +231,7 @@ fn millis(ms: u64) -> i64 {
     i64::try_from(ms).unwrap_or(i64::MAX)
 }
 
-/// A setting in seconds, in ms as [`millis`] gives them.
+/// A setting in seconds, in ms and saturating as `millis` gives them.
 pub fn secs_as_millis(secs: u64) -> i64 {
     millis(secs.saturating_mul(1000))
 }

@@ -9,7 +9,7 @@
 //! nearly all of them finding nothing due.
 //!
 //! Each of the `training_threads` loops trains on one of as many dedicated, lower-priority
-//! threads ([`pool`]), so at most that many trainings run at once and request threads never do
+//! threads (`pool.rs`), so at most that many trainings run at once and request threads never do
 //! CPU-heavy work.
 
 mod pool;

@@ -3,7 +3,7 @@
 //! WAL mode so readers never block the writer; `synchronous=FULL` so a commit is on disk
 //! before a request is answered; a busy timeout for other processes (backups, the CLI); and
 //! foreign keys on so erasure cascades. Reads use a small pool; all writes go through the
-//! single group-commit [`writer`].
+//! single group-commit writer (`writer.rs`).
 
 mod feedback_batch;
 mod rows;
