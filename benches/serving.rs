@@ -117,7 +117,12 @@ fn decision_parts(c: &mut Criterion) {
         })
     });
     g.bench_function("json_answer_serde", |b| {
-        b.iter(|| tactician::http::json::sized(black_box(&decision), 352).unwrap())
+        b.iter(|| {
+            tactician::http::json::written(352, |out| {
+                serde_json::to_writer(out, black_box(&decision))
+            })
+            .unwrap()
+        })
     });
     g.finish();
 }

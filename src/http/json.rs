@@ -9,17 +9,9 @@
 
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
-use serde::Serialize;
 
 use super::error::ApiError;
 use crate::serving::decide::Decision;
-
-/// A `200` JSON answer of any serialisable value, expected to take about `capacity` bytes.
-/// No handler needs it since decisions are written by hand; `benches/serving.rs` measures a
-/// decision through it as [`write_decision`]'s baseline.
-pub fn sized<T: Serialize>(value: &T, capacity: usize) -> Result<Response, ApiError> {
-    written(capacity, |body| serde_json::to_writer(body, value))
-}
 
 /// A `200` JSON answer of what `write` writes into a buffer of `capacity` bytes.
 pub fn written(
