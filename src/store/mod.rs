@@ -14,10 +14,9 @@ use crate::domain::ids::UserId;
 use crate::learn::{Demonstration, Feedback};
 use types::UserImport;
 use types::{
-    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken,
-    PopulationInput, PopulationRecord, PopulationRow, Readiness, RetrainJob, RetrainTiming,
-    ServedPolicy, StoredDemonstration, StoredFeedback, TokenRecord, UserModelRow, UserSummaryRow,
-    VersionRow,
+    Appended, GateRecord, GateRecorded, LogRead, NewDemonstration, NewFeedback, NewToken,
+    PopulationInput, PopulationRecord, PopulationRow, Readiness, RetrainJob, ServedPolicy,
+    StoredDemonstration, StoredFeedback, TokenRecord, UserModelRow, UserSummaryRow, VersionRow,
 };
 
 /// A store failure. Every variant is the server's problem, not the client's.
@@ -72,8 +71,8 @@ pub trait Store: Send + Sync {
     /// The secret that authenticates decision ids, created on first use and kept.
     async fn decision_secret(&self) -> Result<Vec<u8>, StoreError>;
 
-    /// Appends a feedback event and marks the user for retraining, in one transaction;
-    /// returns once it is durable.
+    /// Appends a feedback event; returns once it is durable. The stored event is the user's
+    /// retrain mark: the worker schedules from [`Store::untrained_feedback`].
     async fn append_feedback(&self, f: NewFeedback)
     -> Result<Appended<StoredFeedback>, StoreError>;
     /// Appends a demonstration (test-set entry); returns once it is durable.
@@ -84,19 +83,21 @@ pub trait Store: Send + Sync {
     /// Erases everything stored for the user; `false` when there was nothing.
     async fn erase_user(&self, user: &UserId) -> Result<bool, StoreError>;
 
-    /// The most overdue retrain mark not held by `busy`, or when the next one falls due.
-    async fn claim_due(
-        &self,
-        now_ms: i64,
-        timing: &RetrainTiming,
-        busy: &[UserId],
-    ) -> Result<Claim, StoreError>;
+    /// The feedback events after seq `after` that no gate run has covered, in seq order, up
+    /// to about `max_events` of the log read at once.
+    async fn untrained_feedback(&self, after: i64, max_events: i64) -> Result<LogRead, StoreError>;
+    /// The seq at or below which every event has been trained on: where the worker's
+    /// schedule starts reading after a restart.
+    async fn retrain_watermark(&self) -> Result<i64, StoreError>;
+    /// Moves the watermark up to `seq` (never down); durable once it returns.
+    async fn advance_retrain_watermark(&self, seq: i64) -> Result<(), StoreError>;
     /// The feedback a job covers, in stored order, with event ids; `None` if the user is gone.
     async fn training_data(
         &self,
         job: &RetrainJob,
     ) -> Result<Option<Vec<(String, Feedback)>>, StoreError>;
-    /// Records a gate run atomically: the candidate, the verdict, the publication, the mark.
+    /// Records a gate run atomically: the candidate, the verdict, the publication, and the
+    /// seq it covered (`trained_through`), which takes the user's events off the schedule.
     async fn record_gate(&self, record: GateRecord) -> Result<GateRecorded, StoreError>;
     /// Stores an API token (replacing one with the same id).
     async fn create_token(&self, token: NewToken) -> Result<TokenRecord, StoreError>;
@@ -107,19 +108,13 @@ pub trait Store: Send + Sync {
     /// Changes with every token change, whichever process made it.
     async fn tokens_version(&self) -> Result<i64, StoreError>;
 
-    /// Writes a user's events and published model directly, without retrain marks; for
-    /// benchmark fixtures and bulk imports. Existing event ids are left as they are.
+    /// Writes a user's events and published model directly; for benchmark fixtures and bulk
+    /// imports. With a model the events count as trained on; without one the worker will
+    /// train them. Existing event ids are left as they are.
     async fn import_user(&self, import: UserImport) -> Result<(), StoreError>;
 
-    /// Users waiting for a retrain.
+    /// Users waiting for a retrain: with feedback no gate run has covered.
     async fn pending_retrains(&self) -> Result<i64, StoreError>;
-    /// Records a failed retrain and when to retry it.
-    async fn record_failure(
-        &self,
-        job: &RetrainJob,
-        error: &str,
-        retry_at_ms: i64,
-    ) -> Result<(), StoreError>;
 
     /// Everything the model endpoint shows for a user; `None` for an unknown user.
     async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError>;

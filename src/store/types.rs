@@ -185,13 +185,29 @@ pub struct RetrainJob {
     pub attempts: i64,
 }
 
-/// What [`Store::claim_due`](super::Store::claim_due) found.
+/// A stored feedback event the worker has not trained on: the log it schedules retrains
+/// from (see migration 0004).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Claim {
-    /// A job that is due now.
-    Job(RetrainJob),
-    /// Nothing due; the next mark falls due at this time (ms), if any.
-    Idle(Option<i64>),
+pub struct UntrainedEvent {
+    /// Its place in the log.
+    pub seq: i64,
+    /// Whose event it is.
+    pub user_id: UserId,
+    /// The user's incarnation when it was read.
+    pub incarnation: i64,
+    /// When it was stored, ms.
+    pub received_ms: i64,
+}
+
+/// One read of the feedback log, see [`Store::untrained_feedback`](super::Store::untrained_feedback).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LogRead {
+    /// The untrained events read, in seq order.
+    pub events: Vec<UntrainedEvent>,
+    /// Every event up to this seq has been read (trained ones are skipped).
+    pub read_through: i64,
+    /// Whether events above `read_through` were already stored.
+    pub more: bool,
 }
 
 /// A gate run to record.

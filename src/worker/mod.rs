@@ -1,12 +1,16 @@
 //! The retraining worker: a loop around one testable step, [`Worker::retrain_next`].
 //!
+//! Who waits for a retrain, and when each falls due, is the worker's schedule (`schedule.rs`),
+//! which each step first brings up to the end of the feedback log: a stored event is its
+//! user's retrain mark, so feedback written by any process is seen.
+//!
 //! The loop registers for a wake-up before looking for work, so a notification sent while
 //! it looks is not lost; it then sleeps until the next mark falls due or shutdown. Stored
 //! feedback notifies it, but a mark that feedback creates falls due a debounce later at the
 //! soonest, so a notification only shortens the sleep to half of that, and does not send the
 //! loop back to the database at once: under a stream of feedback (2 000 events a second in
-//! `perf.sh mixed`) a loop between jobs would otherwise run a claim query for every event,
-//! nearly all of them finding nothing due.
+//! `perf.sh mixed`) a loop between jobs would otherwise read the log and claim for every
+//! event, nearly all of them finding nothing due.
 //!
 //! Each of the `training_threads` loops trains on one of as many dedicated, lower-priority
 //! threads (`pool.rs`), so at most that many trainings run at once and request threads never do
@@ -15,6 +19,7 @@
 mod pool;
 mod population;
 mod retrain;
+mod schedule;
 
 pub use pool::{TRAINING_NICE, TrainingFailed, TrainingPool};
 
@@ -54,7 +59,7 @@ pub struct WorkerSettings {
     pub population_interval_ms: i64,
     /// Most events in the population model's sample.
     pub population_max_events: usize,
-    /// Longest sleep when nothing is due, so a mark written by another process is seen.
+    /// Longest sleep when nothing is due, so feedback stored by another process is seen.
     pub poll_interval: Duration,
 }
 
@@ -99,8 +104,8 @@ pub struct Worker {
     metrics: Arc<Metrics>,
     /// Wakes the loops when feedback arrives.
     pub notify: Arc<Notify>,
-    /// Users being trained now; claimed under this lock so two loops never take one user.
-    busy: tokio::sync::Mutex<Vec<UserId>>,
+    /// Who waits for a retrain; claimed under this lock so two loops never take one user.
+    scheduling: tokio::sync::Mutex<retrain::Scheduling>,
     population: Mutex<population::PopulationState>,
     /// Where trainings run, below the request threads' priority.
     pool: TrainingPool,
@@ -138,7 +143,7 @@ impl Worker {
             settings,
             metrics,
             notify: Arc::new(Notify::new()),
-            busy: tokio::sync::Mutex::new(Vec::new()),
+            scheduling: tokio::sync::Mutex::new(retrain::Scheduling::default()),
             population: Mutex::new(population::PopulationState::default()),
             pool,
         })

@@ -1,5 +1,9 @@
-//! One user's retrain: claim, load, gate and train off the async threads, record.
+//! One user's retrain: claim from the schedule, load, gate and train off the async threads,
+//! record, settle.
 
+use std::time::{Duration, Instant};
+
+use super::schedule::{Claim, Schedule, Settled};
 use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
@@ -8,32 +12,91 @@ use crate::learn::gate::evaluate;
 use crate::learn::split::split_feedback;
 use crate::learn::trainer::train;
 use crate::store::StoreError;
-use crate::store::types::{Claim, GateRecord, GateRecorded, RetrainJob};
+use crate::store::types::{GateRecord, GateRecorded, RetrainJob};
 
 /// Longest back-off between retries of a failing user, ms.
 const MAX_BACKOFF_MS: i64 = 300_000;
 
+/// Most of the log one read covers, in seqs: a rebuild after a restart reads a long log in
+/// reads this size rather than all at once.
+const LOG_READ_SEQS: i64 = 20_000;
+
+/// How often a moved watermark is stored: each store is a commit, and after a restart the
+/// schedule rebuilds from the stored one, so a stale one only costs a longer read.
+const WATERMARK_EVERY: Duration = Duration::from_secs(1);
+
+/// The schedule and what the worker has stored of its watermark.
+#[derive(Debug, Default)]
+pub(super) struct Scheduling {
+    /// `None` until the first claim reads the stored watermark.
+    schedule: Option<Schedule>,
+    stored_watermark: i64,
+    stored_at: Option<Instant>,
+}
+
 impl Worker {
     /// Claims the most overdue user (if any is due) and runs its gate.
     pub(super) async fn retrain_user(&self) -> Result<Step, StoreError> {
-        let job = {
-            let mut busy = self.busy.lock().await;
-            let now = Timestamp::unix_ms_now();
-            match self
-                .store
-                .claim_due(now, &self.settings.timing, &busy)
-                .await?
-            {
-                Claim::Idle(next) => return Ok(Step::Idle(next)),
-                Claim::Job(job) => {
-                    busy.push(job.user_id.clone());
-                    job
-                }
-            }
+        let job = match self.claim().await? {
+            Claim::Idle(next) => return Ok(Step::Idle(next)),
+            Claim::Job(job) => job,
         };
         let result = self.run_job(&job).await;
-        self.busy.lock().await.retain(|u| u != &job.user_id);
+        let outcome = match &result {
+            Ok(Step::Retrained { .. }) => Settled::Trained,
+            Ok(Step::UserGone(_)) => Settled::Gone,
+            // A failed training, or a store error before its verdict was recorded.
+            _ => Settled::Failed {
+                retry_at_ms: Timestamp::unix_ms_now() + backoff_ms(job.attempts),
+            },
+        };
+        if let Some(schedule) = &mut self.scheduling.lock().await.schedule {
+            schedule.settle(&job, outcome);
+        }
         result
+    }
+
+    /// Brings the schedule up to the end of the feedback log, stores a moved watermark now and
+    /// then, and claims the most overdue user.
+    async fn claim(&self) -> Result<Claim, StoreError> {
+        let mut state = self.scheduling.lock().await;
+        let Scheduling {
+            schedule,
+            stored_watermark,
+            stored_at,
+        } = &mut *state;
+        let schedule = match schedule {
+            Some(s) => s,
+            None => {
+                let watermark = self.store.retrain_watermark().await?;
+                *stored_watermark = watermark;
+                schedule.insert(Schedule::new(self.settings.timing, watermark))
+            }
+        };
+        loop {
+            let read = self
+                .store
+                .untrained_feedback(schedule.read_through(), LOG_READ_SEQS)
+                .await?;
+            schedule.add(&read);
+            if !read.more {
+                break;
+            }
+        }
+        let watermark = schedule.watermark();
+        if watermark > *stored_watermark
+            && stored_at.is_none_or(|at| at.elapsed() >= WATERMARK_EVERY)
+        {
+            // Not worth failing a claim for: the next one tries again.
+            match self.store.advance_retrain_watermark(watermark).await {
+                Ok(()) => {
+                    *stored_watermark = watermark;
+                    *stored_at = Some(Instant::now());
+                }
+                Err(e) => tracing::warn!(error = %e, "cannot store the retrain watermark"),
+            }
+        }
+        Ok(schedule.claim(Timestamp::unix_ms_now()))
     }
 
     async fn run_job(&self, job: &RetrainJob) -> Result<Step, StoreError> {
@@ -66,10 +129,6 @@ impl Worker {
                     TrainingFailed::Cancelled => "training was cancelled",
                 };
                 tracing::error!(user_id = %job.user_id, error, "retrain failed");
-                let backoff = (1000i64 << job.attempts.clamp(0, 20)).min(MAX_BACKOFF_MS);
-                self.store
-                    .record_failure(job, error, Timestamp::unix_ms_now() + backoff)
-                    .await?;
                 return Ok(Step::Failed {
                     user_id: job.user_id.clone(),
                     error: error.to_string(),
@@ -113,4 +172,9 @@ impl Worker {
             }
         })
     }
+}
+
+/// A failing user's back-off after `attempts` earlier failures: 1 s, doubling, at most 5 min.
+fn backoff_ms(attempts: i64) -> i64 {
+    (1000i64 << attempts.clamp(0, 20)).min(MAX_BACKOFF_MS)
 }

@@ -1,12 +1,12 @@
 //! Appending a run of feedback events in one round trip to SQLite's thread, whatever the
 //! run's length: one script opens the batch's transaction, creates the users it names,
 //! inserts the events (an event id already stored, or a decision already redeemed, makes its
-//! row a no-op), marks the users whose events went in, counts them and, when the run ends
-//! the batch, commits. Under load each round trip waits for that thread to be scheduled, and
-//! each row or statement result it sends back wakes the writer's thread, so round trips and
-//! the pages a commit writes, not the fsync, limit a group commit. Only a run in which some
-//! events did not go in (retries and conflicts, rare) takes two more queries, to tell them
-//! apart.
+//! row a no-op), counts them and, when the run ends the batch, commits. A stored event is its
+//! user's retrain mark (migration 0004), so nothing else is written. Under load each round
+//! trip waits for that thread to be scheduled, and each row or statement result it sends back
+//! wakes the writer's thread, so round trips and the pages a commit writes, not the fsync,
+//! limit a group commit. Only a run in which some events did not go in (retries and
+//! conflicts, rare) takes two more queries, to tell them apart.
 //!
 //! The outcome is the same as appending the events one after another: a later event in the
 //! run sees the earlier ones, because SQLite inserts a multi-row VALUES list row by row.
@@ -38,7 +38,7 @@ fn stored(f: &NewFeedback) -> StoredFeedback {
     }
 }
 
-/// Opens the batch's transaction, appends `run` in order and marks its users for retraining.
+/// Opens the batch's transaction and appends `run` in order.
 /// With `last`, nothing else follows in the batch and the run's script commits.
 /// On an error the transaction may be left open: the caller rolls it back. With `last`, an
 /// error telling refused events apart comes after the commit: the batch is answered 503 though
@@ -95,21 +95,9 @@ pub(super) const RUN_START_SQL: &str =
      DELETE FROM temp.run_start;
      INSERT INTO temp.run_start SELECT COALESCE(MAX(seq), 0) FROM main.feedback;";
 
-/// Marks the users of the rows the run added, those above the seq [`RUN_START_SQL`] noted.
-/// A mark covers the user's newest seq: a retrain that loads the user's events up to it has
-/// seen all of them. Bind the run's newest receipt time, in ms, twice (first and last).
-/// MATERIALIZED keeps SQLite from grouping by walking the whole (user_id, event_id) index.
-pub(super) const MARK_INSERTED_SQL: &str =
-    "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq)
-         WITH added(user_id, seq) AS MATERIALIZED (SELECT user_id, seq FROM main.feedback
-             WHERE seq > (SELECT seq FROM temp.run_start))
-         SELECT user_id, ?, ?, MAX(seq) FROM added WHERE true GROUP BY user_id
-         ON CONFLICT (user_id) DO UPDATE SET last_ms = excluded.last_ms,
-             last_seq = MAX(last_seq, excluded.last_seq);";
-
 /// Counts the rows the run added, those above the seq [`RUN_START_SQL`] noted, and returns
 /// that seq too: one result row instead of one per event.
-const COUNT_ADDED_SQL: &str = "SELECT (SELECT seq FROM temp.run_start) AS after_seq,
+pub(super) const COUNT_ADDED_SQL: &str = "SELECT (SELECT seq FROM temp.run_start) AS after_seq,
          COUNT(*) AS added FROM main.feedback WHERE seq > (SELECT seq FROM temp.run_start);";
 
 /// How many of a run's events went in, and the seq they all follow.
@@ -133,11 +121,6 @@ async fn write_run(
         .map(|f| f.user_id.as_str())
         .filter(|u| seen.insert(*u))
         .collect();
-    let newest_ms = run
-        .iter()
-        .map(|f| f.received_at.unix_ms())
-        .max()
-        .unwrap_or_default();
     let mut sql = String::from("BEGIN IMMEDIATE;");
     sql.push_str(CREATE_USERS_SQL);
     sql.push_str(RUN_START_SQL);
@@ -150,7 +133,6 @@ async fn write_run(
         sql.push_str(&vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "));
         sql.push_str(" ON CONFLICT DO NOTHING;");
     }
-    sql.push_str(MARK_INSERTED_SQL);
     sql.push_str(COUNT_ADDED_SQL);
     if commit {
         sql.push_str("COMMIT;");
@@ -180,7 +162,6 @@ async fn write_run(
                 .bind(&f.fingerprint[..]);
         }
     }
-    q = q.bind(newest_ms).bind(newest_ms);
     // `fetch_all`, not `fetch_one`: the latter would stop the script after its row, before
     // the COMMIT.
     let rows = q.fetch_all(&mut *conn).await?;

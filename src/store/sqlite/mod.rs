@@ -23,9 +23,9 @@ use sqlx::{ConnectOptions, Row};
 
 use super::types::UserImport;
 use super::types::{
-    Appended, Claim, GateRecord, GateRecorded, NewDemonstration, NewFeedback, NewToken,
+    Appended, GateRecord, GateRecorded, LogRead, NewDemonstration, NewFeedback, NewToken,
     PopulationInput, PopulationRecord, PopulationRow, PopulationVersion, Readiness, RetrainJob,
-    RetrainTiming, ServedPolicy, StoredDemonstration, StoredFeedback, TokenRecord, UserModelRow,
+    ServedPolicy, StoredDemonstration, StoredFeedback, TokenRecord, UntrainedEvent, UserModelRow,
     UserSummaryRow, VersionRow,
 };
 use super::{ChangeSink, Store, StoreError};
@@ -156,25 +156,22 @@ fn unexpected() -> StoreError {
     StoreError::Corrupt("writer answered with the wrong result kind".into())
 }
 
-/// The next due retrain. The earliest due mark is among three kinds of candidates (see
-/// migration 0003): the smallest last_ms and the smallest first_ms of marks without a retry
-/// time, and every mark waiting for a retry. Each is an index seek, not a scan of every mark.
-/// UNION ALL, not UNION: for a UNION SQLite merges the candidates in user_id order and reads
-/// them from the primary key, a scan of every mark (measured: 7 ms with 60 000 marks
-/// waiting, on every claim). A user found twice is harmless under `LIMIT 1`.
-const CLAIM_SQL: &str = "WITH busy(user_id) AS (SELECT value FROM json_each(?3)),
-         candidates(user_id) AS (
-             SELECT user_id FROM (SELECT user_id FROM retrain_marks
-                 WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY last_ms LIMIT 1)
-             UNION ALL
-             SELECT user_id FROM (SELECT user_id FROM retrain_marks
-                 WHERE retry_at_ms = 0 AND user_id NOT IN busy ORDER BY first_ms LIMIT 1)
-             UNION ALL
-             SELECT user_id FROM retrain_marks WHERE retry_at_ms > 0 AND user_id NOT IN busy)
-         SELECT m.user_id, u.incarnation, m.last_seq, m.attempts,
-                MAX(MIN(m.last_ms + ?1, m.first_ms + ?2), m.retry_at_ms) AS due
-         FROM candidates c JOIN retrain_marks m USING (user_id) JOIN users u USING (user_id)
-         ORDER BY due, m.user_id LIMIT 1";
+/// The untrained events in a range of the log: a walk of the feedback table's rowids, with
+/// one key lookup in `users` and `user_state` for each. An event at or below its user's
+/// `trained_through` was covered by a gate run (or an import with a model) and is skipped.
+const UNTRAINED_SQL: &str = "SELECT f.seq, f.user_id, u.incarnation, f.received_at
+         FROM feedback f JOIN users u USING (user_id) LEFT JOIN user_state s USING (user_id)
+         WHERE f.seq > ?1 AND f.seq <= ?2 AND f.seq > COALESCE(s.trained_through, 0)
+         ORDER BY f.seq";
+
+/// Users with an event above their `trained_through`; only the log above the watermark can
+/// hold one. MATERIALIZED keeps SQLite from counting the distinct users by walking the whole
+/// `(user_id, event_id)` index.
+const PENDING_SQL: &str = "WITH untrained(user_id) AS MATERIALIZED (SELECT f.user_id
+             FROM feedback f LEFT JOIN user_state s USING (user_id)
+             WHERE f.seq > (SELECT value FROM meta WHERE key = 'retrain_watermark')
+               AND f.seq > COALESCE(s.trained_through, 0))
+         SELECT COUNT(DISTINCT user_id) FROM untrained";
 
 const VERSION_COLUMNS: &str = "version, trained_at, published, verdict, reasons, feedback_events, \
      consistency_ratio, policy, report";
@@ -231,35 +228,52 @@ impl Store for SqliteStore {
         }
     }
 
-    async fn claim_due(
-        &self,
-        now_ms: i64,
-        timing: &RetrainTiming,
-        busy: &[UserId],
-    ) -> Result<Claim, StoreError> {
-        // The busy list is at most the number of training threads long.
-        let busy_json = rows::to_json(&busy.iter().map(UserId::as_str).collect::<Vec<_>>());
-        let row = sqlx::query(CLAIM_SQL)
-            .bind(timing.debounce_ms)
-            .bind(timing.max_delay_ms)
-            .bind(busy_json)
+    async fn untrained_feedback(&self, after: i64, max_events: i64) -> Result<LogRead, StoreError> {
+        // One snapshot for the log's end and the range read, so nothing between is missed.
+        let mut tx = self.pool.begin().await?;
+        let newest: i64 = sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM feedback")
+            .fetch_one(&mut *tx)
+            .await?
+            .try_get(0)?;
+        let read_through = newest.min(after.saturating_add(max_events.max(1)));
+        let rows = sqlx::query(UNTRAINED_SQL)
+            .bind(after)
+            .bind(read_through)
+            .fetch_all(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        let events = rows
+            .iter()
+            .map(|row| {
+                let user: String = row.try_get("user_id")?;
+                Ok(UntrainedEvent {
+                    seq: row.try_get("seq")?,
+                    user_id: UserId::parse(&user)
+                        .map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    incarnation: row.try_get("incarnation")?,
+                    received_ms: rows::timestamp(row, "received_at")?.unix_ms(),
+                })
+            })
+            .collect::<Result<_, StoreError>>()?;
+        Ok(LogRead {
+            events,
+            read_through: read_through.max(after),
+            more: newest > read_through,
+        })
+    }
+
+    async fn retrain_watermark(&self) -> Result<i64, StoreError> {
+        let row = sqlx::query("SELECT value FROM meta WHERE key = 'retrain_watermark'")
             .fetch_optional(&self.pool)
             .await?;
-        let Some(row) = row else {
-            return Ok(Claim::Idle(None));
-        };
-        let due: i64 = row.try_get("due")?;
-        if due > now_ms {
-            return Ok(Claim::Idle(Some(due)));
+        Ok(row.map(|r| r.try_get(0)).transpose()?.unwrap_or(0))
+    }
+
+    async fn advance_retrain_watermark(&self, seq: i64) -> Result<(), StoreError> {
+        match self.write(Op::Watermark(seq)).await? {
+            Done::Unit => Ok(()),
+            _ => Err(unexpected()),
         }
-        let user: String = row.try_get("user_id")?;
-        Ok(Claim::Job(RetrainJob {
-            user_id: UserId::parse(&user).map_err(|e| StoreError::Corrupt(e.to_string()))?,
-            incarnation: row.try_get("incarnation")?,
-            covered_seq: row.try_get("last_seq")?,
-            claimed_ms: now_ms,
-            attempts: row.try_get("attempts")?,
-        }))
     }
 
     async fn training_data(
@@ -338,28 +352,8 @@ impl Store for SqliteStore {
     }
 
     async fn pending_retrains(&self) -> Result<i64, StoreError> {
-        let row = sqlx::query("SELECT COUNT(*) FROM retrain_marks")
-            .fetch_one(&self.pool)
-            .await?;
+        let row = sqlx::query(PENDING_SQL).fetch_one(&self.pool).await?;
         Ok(row.try_get(0)?)
-    }
-
-    async fn record_failure(
-        &self,
-        job: &RetrainJob,
-        error: &str,
-        retry_at_ms: i64,
-    ) -> Result<(), StoreError> {
-        let op = Op::Failure {
-            user: job.user_id.clone(),
-            incarnation: job.incarnation,
-            error: error.to_string(),
-            retry_at_ms,
-        };
-        match self.write(op).await? {
-            Done::Unit => Ok(()),
-            _ => Err(unexpected()),
-        }
     }
 
     async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError> {
@@ -368,7 +362,8 @@ impl Store for SqliteStore {
             "SELECT s.active_version, COALESCE(s.latest_version, 0) AS latest_version, s.verdict,
                     s.reasons, s.consistency_ratio, s.evaluated_at,
                     (SELECT COUNT(*) FROM feedback f WHERE f.user_id = u.user_id) AS feedback_events,
-                    EXISTS (SELECT 1 FROM retrain_marks m WHERE m.user_id = u.user_id) AS pending
+                    EXISTS (SELECT 1 FROM feedback f WHERE f.user_id = u.user_id
+                        AND f.seq > COALESCE(s.trained_through, 0)) AS pending
              FROM users u LEFT JOIN user_state s USING (user_id) WHERE u.user_id = ?",
         )
         .bind(user.as_str())
@@ -734,92 +729,177 @@ mod tests {
             .collect()
     }
 
-    fn claimed(claim: Claim) -> String {
-        match claim {
-            Claim::Job(job) => job.user_id.to_string(),
-            Claim::Idle(due) => format!("idle {due:?}"),
-        }
+    fn untrained(read: &LogRead) -> Vec<(i64, String, i64, i64)> {
+        read.events
+            .iter()
+            .map(|e| (e.seq, e.user_id.to_string(), e.incarnation, e.received_ms))
+            .collect()
     }
 
-    /// The claim looks at three kinds of candidates instead of every mark; check it still
-    /// finds the earliest due mark whichever rule makes it due, and honours retry times.
+    /// The worker's schedule is built from this read alone: it must return every untrained
+    /// event after a seq, in seq order, with its user's incarnation and receipt time, skip
+    /// what a gate run covered, and read a long log in bounded pieces without a gap.
     #[tokio::test]
-    async fn the_claim_finds_the_earliest_due_mark_by_either_rule_and_honours_retries() {
+    async fn the_log_read_returns_untrained_events_in_order_in_bounded_pieces() {
         let dir = tempfile::tempdir().unwrap();
         let (store, _writer) = temp_store(&dir).await;
-        let timing = RetrainTiming {
-            debounce_ms: 1_000,
-            max_delay_ms: 5_000,
-        };
-        // "steady" has posted since t=0 (due at first + 5 000 = 5 000 even though it keeps
-        // posting); "quiet" posted once at t=4 500 (due at 5 500); "late" at t=4 800.
-        for t in (0..=4_900).step_by(700) {
-            store
-                .append_feedback(event("steady", &format!("e{t}"), t))
+        for (user, id, ms) in [
+            ("a", "e1", 10),
+            ("b", "e1", 20),
+            ("a", "e2", 30),
+            ("c", "e1", 40),
+        ] {
+            store.append_feedback(event(user, id, ms)).await.unwrap();
+        }
+        // b's only event was covered by a gate run.
+        sqlx::query("INSERT INTO user_state (user_id, trained_through) VALUES ('b', 2)")
+            .execute(&store.pool)
+            .await
+            .unwrap();
+        let all = store.untrained_feedback(0, 100).await.unwrap();
+        let expected = [
+            (1, "a".to_string(), 1, 10),
+            (3, "a".to_string(), 1, 30),
+            (4, "c".to_string(), 3, 40),
+        ];
+        assert_eq!(untrained(&all), expected);
+        assert_eq!((all.read_through, all.more), (4, false));
+
+        let first = store.untrained_feedback(0, 2).await.unwrap();
+        assert_eq!(untrained(&first), expected[..1]);
+        assert_eq!((first.read_through, first.more), (2, true));
+        let rest = store.untrained_feedback(2, 2).await.unwrap();
+        assert_eq!(untrained(&rest), expected[1..]);
+        assert_eq!((rest.read_through, rest.more), (4, false));
+        let none = store.untrained_feedback(4, 2).await.unwrap();
+        assert!(none.events.is_empty());
+        assert_eq!((none.read_through, none.more), (4, false));
+
+        // Waiting users are those with an untrained event; the model endpoint agrees.
+        assert_eq!(store.pending_retrains().await.unwrap(), 2);
+        let a = store
+            .user_model(&UserId::parse("a").unwrap())
+            .await
+            .unwrap();
+        assert!(a.unwrap().pending_retrain);
+        let b = store
+            .user_model(&UserId::parse("b").unwrap())
+            .await
+            .unwrap();
+        assert!(!b.unwrap().pending_retrain);
+    }
+
+    /// A database migrated from the marks table (before migration 0004) keeps its waiting
+    /// users: the watermark starts at the lowest `trained_through` of a marked user, so the
+    /// schedule's first read finds every untrained event; without marks it starts at the end.
+    #[tokio::test]
+    async fn an_older_database_with_retrain_marks_keeps_its_waiting_users() {
+        let dir = tempfile::tempdir().unwrap();
+        let old = dir.path().join("0003");
+        std::fs::create_dir(&old).unwrap();
+        let ours = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations");
+        for m in MIGRATOR.iter().take(3) {
+            let name = format!("{:04}_{}.sql", m.version, m.description.replace(' ', "_"));
+            std::fs::copy(ours.join(&name), old.join(&name)).unwrap();
+        }
+        let old = sqlx::migrate::Migrator::new(old).await.unwrap();
+        for (with_marks, watermark) in [(true, 2), (false, 6)] {
+            let url = format!(
+                "sqlite://{}",
+                dir.path().join(format!("{with_marks}.db")).display()
+            );
+            let mut conn = options(&url).unwrap().connect().await.unwrap();
+            old.run_direct(None, &mut conn, false).await.unwrap();
+            // Seqs: a1 b1 a2 c1 b2 a3. a is trained through 3, b through 2, c through 4, so
+            // b2 (5) and a3 (6) are untrained and a and b are marked.
+            let mut sql = String::from(
+                "INSERT INTO users VALUES ('a', 1, ''), ('b', 2, ''), ('c', 3, '');",
+            );
+            for user in ["a", "b", "a", "c", "b", "a"] {
+                sql.push_str(&format!(
+                    "INSERT INTO feedback (user_id, event_id, front_gap_m, rear_gap_m,
+                         rear_speed_kph, action, reward, propensity, occurred_at, received_at,
+                         fingerprint)
+                     VALUES ('{user}', hex(randomblob(8)), 50, 30, 90, 'lane_keep', 1, 1,
+                         '1970-01-01T00:00:00.010Z', '1970-01-01T00:00:00.010Z', x'00');"
+                ));
+            }
+            sql.push_str(
+                "INSERT INTO user_state (user_id, trained_through)
+                     VALUES ('a', 3), ('b', 2), ('c', 4);",
+            );
+            if with_marks {
+                sql.push_str(
+                    "INSERT INTO retrain_marks (user_id, first_ms, last_ms, last_seq)
+                         VALUES ('a', 10, 10, 6), ('b', 10, 10, 5);",
+                );
+            }
+            sqlx::raw_sql(sqlx::AssertSqlSafe(sql))
+                .execute(&mut conn)
                 .await
                 .unwrap();
+            sqlx::Connection::close(conn).await.unwrap();
+
+            let settings = SqliteSettings {
+                url: url.clone(),
+                max_batch: 64,
+                readers: 2,
+                batch_wait: Duration::from_millis(10),
+            };
+            let (store, _writer) = SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
+                .await
+                .unwrap();
+            assert_eq!(store.retrain_watermark().await.unwrap(), watermark);
+            let read = store.untrained_feedback(watermark, 100).await.unwrap();
+            let users: Vec<(i64, String)> = read
+                .events
+                .iter()
+                .map(|e| (e.seq, e.user_id.to_string()))
+                .collect();
+            let expected: &[(i64, String)] = if with_marks {
+                &[(5, "b".into()), (6, "a".into())]
+            } else {
+                &[]
+            };
+            assert_eq!(users, expected);
+            let marks_table: i64 = sqlx::query_scalar(
+                "SELECT COUNT(*) FROM sqlite_schema WHERE name LIKE 'retrain_marks%'",
+            )
+            .fetch_one(&store.pool)
+            .await
+            .unwrap();
+            assert_eq!(marks_table, 0, "the marks table and its indexes are gone");
         }
-        store
-            .append_feedback(event("quiet", "q", 4_500))
-            .await
-            .unwrap();
-        store
-            .append_feedback(event("late", "l", 4_800))
-            .await
-            .unwrap();
-        assert_eq!(
-            claimed(store.claim_due(4_999, &timing, &[]).await.unwrap()),
-            "idle Some(5000)"
-        );
-        let job = match store.claim_due(5_000, &timing, &[]).await.unwrap() {
-            Claim::Job(job) => job,
-            other => panic!("expected a job, got {other:?}"),
-        };
-        assert_eq!(job.user_id.as_str(), "steady");
-        // Busy users are skipped: next by the debounce rule.
-        let busy = [job.user_id.clone()];
-        assert_eq!(
-            claimed(store.claim_due(5_500, &timing, &busy).await.unwrap()),
-            "quiet"
-        );
-        // A failed user waits for its retry time, then is due again.
-        store.record_failure(&job, "boom", 9_000).await.unwrap();
-        assert_eq!(
-            claimed(store.claim_due(5_500, &timing, &[]).await.unwrap()),
-            "quiet"
-        );
-        let both = [
-            UserId::parse("quiet").unwrap(),
-            UserId::parse("late").unwrap(),
-        ];
-        assert_eq!(
-            claimed(store.claim_due(6_000, &timing, &both).await.unwrap()),
-            "idle Some(9000)"
-        );
-        assert_eq!(
-            claimed(store.claim_due(9_000, &timing, &both).await.unwrap()),
-            "steady"
-        );
     }
 
-    /// The claim runs after every retrain while marks pile up, so it must stay a few index
-    /// seeks: no step of its plan may read every mark.
+    /// The watermark starts at 0 in a new database and only moves up.
     #[tokio::test]
-    async fn the_claim_plan_reads_no_whole_table() {
+    async fn the_retrain_watermark_only_moves_up() {
         let dir = tempfile::tempdir().unwrap();
         let (store, _writer) = temp_store(&dir).await;
-        let plan = query_plan(&store, "", CLAIM_SQL).await;
-        let marks: Vec<&String> = plan
-            .iter()
-            .filter(|s| s.contains("retrain_marks"))
-            .collect();
-        assert!(marks.len() >= 3, "{plan:#?}");
-        for step in marks {
-            let by_due_index = step.starts_with("SCAN retrain_marks USING INDEX retrain_marks_by_");
+        assert_eq!(store.retrain_watermark().await.unwrap(), 0);
+        store.advance_retrain_watermark(7).await.unwrap();
+        store.advance_retrain_watermark(3).await.unwrap();
+        assert_eq!(store.retrain_watermark().await.unwrap(), 7);
+    }
+
+    /// The worker reads the log after every retrain and the metrics count the waiting users
+    /// on every scrape, so neither may read the whole feedback table: a range of rowids,
+    /// key lookups for the rest.
+    #[tokio::test]
+    async fn reading_the_log_and_counting_waiting_users_read_no_whole_table() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _writer) = temp_store(&dir).await;
+        for sql in [UNTRAINED_SQL, PENDING_SQL] {
+            let plan = query_plan(&store, "", sql).await;
             assert!(
-                step.starts_with("SEARCH") || by_due_index,
-                "a step reads every mark: {step}\n{plan:#?}"
+                plan.iter()
+                    .any(|s| s.starts_with("SEARCH f USING INTEGER PRIMARY KEY (rowid>?")),
+                "{plan:#?}"
             );
+            // The only scan allowed is of the counted users just gathered.
+            let mut scans = plan.iter().filter(|s| s.starts_with("SCAN"));
+            assert!(scans.all(|s| s == "SCAN untrained"), "{plan:#?}");
         }
     }
 
@@ -831,10 +911,20 @@ mod tests {
         }
     }
 
+    async fn stored_events(conn: &mut sqlx::SqliteConnection) -> Vec<String> {
+        sqlx::query_as::<_, (String, String)>("SELECT user_id, event_id FROM feedback ORDER BY seq")
+            .fetch_all(conn)
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|(user, event)| format!("{user}/{event}"))
+            .collect()
+    }
+
     /// One run's outcomes are those of appending its events one by one, new users are
-    /// numbered after the counter, and only users whose events went in are marked.
+    /// numbered after the counter, and only the events that went in are stored.
     #[tokio::test]
-    async fn a_feedback_run_appends_as_one_by_one_and_marks_only_users_with_new_events() {
+    async fn a_feedback_run_appends_as_one_by_one_and_stores_only_new_events() {
         let dir = tempfile::tempdir().unwrap();
         let url = format!("sqlite://{}", dir.path().join("t.db").display());
         let mut conn = direct_connection(&url).await.unwrap();
@@ -876,21 +966,14 @@ mod tests {
                 .await
                 .unwrap();
         assert_eq!(users, [("a".into(), 1), ("b".into(), 2)]);
-        let marks: Vec<(String, i64, i64)> = sqlx::query_as(
-            "SELECT m.user_id, m.last_ms, m.last_seq = (SELECT MAX(seq) FROM feedback f
-                 WHERE f.user_id = m.user_id) FROM retrain_marks m ORDER BY user_id",
-        )
-        .fetch_all(&mut conn)
-        .await
-        .unwrap();
-        assert_eq!(marks, [("a".into(), 40, 1), ("b".into(), 40, 1)]);
+        assert_eq!(
+            stored_events(&mut conn).await,
+            ["a/e1", "b/e1", "a/e2"],
+            "refused events store nothing"
+        );
 
-        // A retrained user (mark gone) is not marked again by a retry; a new user is
-        // numbered after the counter; an open run leaves the transaction to the caller.
-        sqlx::query("DELETE FROM retrain_marks")
-            .execute(&mut conn)
-            .await
-            .unwrap();
+        // A new user is numbered after the counter; an open run leaves the transaction to
+        // the caller.
         // The refused retry between two new events uses up a seq of its own.
         let run = [
             event("c", "e1", 50),
@@ -904,12 +987,10 @@ mod tests {
         sqlx::query("COMMIT").execute(&mut conn).await.unwrap();
         let got: Vec<String> = outcomes.iter().map(outcome).collect();
         assert_eq!(got, ["created c/e1", "duplicate a/e1", "created d/e1"]);
-        let marked: Vec<(String,)> =
-            sqlx::query_as("SELECT user_id FROM retrain_marks ORDER BY user_id")
-                .fetch_all(&mut conn)
-                .await
-                .unwrap();
-        assert_eq!(marked, [("c".into(),), ("d".into(),)]);
+        assert_eq!(
+            stored_events(&mut conn).await,
+            ["a/e1", "b/e1", "a/e2", "c/e1", "d/e1"]
+        );
         let new: Vec<(String, i64)> = sqlx::query_as(
             "SELECT user_id, incarnation FROM users WHERE user_id IN ('c', 'd') ORDER BY user_id",
         )
@@ -985,15 +1066,15 @@ mod tests {
         );
     }
 
-    /// The mark statement must read only the rows the run just added, not walk an index.
+    /// Counting a run's rows must read only the rows it just added, not walk an index.
     #[tokio::test]
-    async fn marking_a_run_reads_only_the_rows_it_added() {
+    async fn counting_a_run_reads_only_the_rows_it_added() {
         let dir = tempfile::tempdir().unwrap();
         let (store, _writer) = temp_store(&dir).await;
         let plan = query_plan(
             &store,
             feedback_batch::RUN_START_SQL,
-            feedback_batch::MARK_INSERTED_SQL,
+            feedback_batch::COUNT_ADDED_SQL,
         )
         .await;
         assert!(

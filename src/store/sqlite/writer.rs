@@ -23,7 +23,7 @@ use crate::store::{Change, ChangeSink, StoreError};
 
 /// A write request.
 pub enum Op {
-    /// Append feedback and mark the user.
+    /// Append feedback.
     Feedback(Box<NewFeedback>),
     /// Append a demonstration.
     Demonstration(Box<NewDemonstration>),
@@ -31,17 +31,8 @@ pub enum Op {
     Erase(UserId),
     /// Record a gate run.
     Gate(Box<GateRecord>),
-    /// Record a failed retrain.
-    Failure {
-        /// The user.
-        user: UserId,
-        /// Their incarnation at claim time.
-        incarnation: i64,
-        /// What went wrong.
-        error: String,
-        /// When to retry, ms.
-        retry_at_ms: i64,
-    },
+    /// Move the retrain watermark up.
+    Watermark(i64),
     /// Record a population candidate.
     Population(Box<PopulationRecord>),
     /// Create (if needed) and read the decision secret.
@@ -64,7 +55,7 @@ pub enum Done {
     Erased(bool),
     /// See [`Op::Gate`].
     Gate(GateRecorded),
-    /// See [`Op::Failure`].
+    /// See [`Op::Watermark`] and [`Op::Import`].
     Unit,
     /// See [`Op::Population`].
     Population(i64),
@@ -340,13 +331,8 @@ async fn apply(conn: &mut SqliteConnection, op: &Op) -> Result<Applied, StoreErr
             let (recorded, changes) = writes::record_gate(conn, record).await?;
             (Done::Gate(recorded), changes)
         }
-        Op::Failure {
-            user,
-            incarnation,
-            error,
-            retry_at_ms,
-        } => {
-            writes::record_failure(conn, user, *incarnation, error, *retry_at_ms).await?;
+        Op::Watermark(seq) => {
+            writes::advance_watermark(conn, *seq).await?;
             (Done::Unit, Vec::new())
         }
         Op::Population(record) => {

@@ -255,7 +255,6 @@ pub async fn record_gate(
         .execute(&mut *conn)
         .await?;
     }
-    clear_mark(conn, &r.job.user_id, r.job.covered_seq, r.job.claimed_ms).await?;
     Ok((
         GateRecorded::Recorded {
             version,
@@ -265,50 +264,13 @@ pub async fn record_gate(
     ))
 }
 
-/// Removes the mark if no feedback arrived after `covered_seq`; otherwise keeps it, due from
-/// the claim time (no later event can be older than that).
-async fn clear_mark(
-    conn: &mut SqliteConnection,
-    user: &UserId,
-    covered_seq: i64,
-    claimed_ms: i64,
-) -> WriteResult<()> {
-    let deleted = sqlx::query("DELETE FROM retrain_marks WHERE user_id = ? AND last_seq <= ?")
-        .bind(user.as_str())
-        .bind(covered_seq)
-        .execute(&mut *conn)
-        .await?
-        .rows_affected();
-    if deleted == 0 {
-        sqlx::query(
-            "UPDATE retrain_marks SET first_ms = MAX(first_ms, ?), attempts = 0, retry_at_ms = 0,
-                 last_error = NULL WHERE user_id = ?",
-        )
-        .bind(claimed_ms)
-        .bind(user.as_str())
-        .execute(&mut *conn)
-        .await?;
-    }
-    Ok(())
-}
-
-pub async fn record_failure(
-    conn: &mut SqliteConnection,
-    user: &UserId,
-    incarnation: i64,
-    error: &str,
-    retry_at_ms: i64,
-) -> WriteResult<()> {
+/// Moves the retrain watermark up to `seq`, never down.
+pub async fn advance_watermark(conn: &mut SqliteConnection, seq: i64) -> WriteResult<()> {
     sqlx::query(
-        "UPDATE retrain_marks SET attempts = attempts + 1, retry_at_ms = ?, last_error = ?
-         WHERE user_id = ? AND EXISTS
-             (SELECT 1 FROM users WHERE user_id = ? AND incarnation = ?)",
+        "INSERT INTO meta (key, value) VALUES ('retrain_watermark', ?)
+         ON CONFLICT (key) DO UPDATE SET value = MAX(value, excluded.value)",
     )
-    .bind(retry_at_ms)
-    .bind(error)
-    .bind(user.as_str())
-    .bind(user.as_str())
-    .bind(incarnation)
+    .bind(seq)
     .execute(&mut *conn)
     .await?;
     Ok(())
