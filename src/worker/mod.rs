@@ -236,6 +236,87 @@ mod tests {
         }
     }
 
+    fn feedback(user: &str, id: &str) -> crate::store::types::NewFeedback {
+        use crate::domain::action::{Action, Reward};
+        use crate::domain::ids::EventId;
+        let now = crate::domain::timestamp::Timestamp::now();
+        crate::store::types::NewFeedback {
+            user_id: UserId::parse(user).unwrap(),
+            event_id: EventId::parse(id).unwrap(),
+            decision_id: None,
+            context: crate::domain::context::Context::new([50.0, 30.0, 90.0]).unwrap(),
+            action: Action::LaneKeep,
+            reward: Reward::Agree,
+            propensity: 1.0,
+            policy_source: None,
+            model_version: None,
+            occurred_at: now,
+            received_at: now,
+            fingerprint: [id.len() as u8; 32],
+        }
+    }
+
+    fn worker_on(store: &Arc<crate::store::sqlite::SqliteStore>) -> Worker {
+        let mut args = crate::config::ServeArgs::defaults();
+        args.retrain_debounce_ms = 0;
+        args.population_interval_secs = 3_600;
+        let store: Arc<dyn Store> = store.clone();
+        Worker::new(store, args.worker().unwrap(), Arc::new(Metrics::default())).unwrap()
+    }
+
+    fn retrained(step: Step) -> String {
+        match step {
+            Step::Retrained { user_id, .. } => user_id.to_string(),
+            other => format!("{other:?}"),
+        }
+    }
+
+    /// A restarted worker (a new one on the same database) rebuilds its schedule from the
+    /// log: it retrains what was waiting and nothing that was trained, and the watermark it
+    /// stores moves up to the events it has seen trained.
+    #[tokio::test]
+    async fn a_new_worker_retrains_what_waited_and_nothing_trained() {
+        let dir = tempfile::tempdir().unwrap();
+        let settings = crate::store::sqlite::SqliteSettings {
+            url: format!("sqlite://{}", dir.path().join("t.db").display()),
+            max_batch: 64,
+            readers: 2,
+            batch_wait: Duration::from_millis(1),
+        };
+        struct Ignore;
+        impl crate::store::ChangeSink for Ignore {
+            fn apply(&self, _: &crate::store::Change) {}
+        }
+        let (store, _writer) =
+            crate::store::sqlite::SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
+                .await
+                .unwrap();
+        let store = Arc::new(store);
+        for (user, id) in [("a", "1"), ("b", "1"), ("a", "2")] {
+            store.append_feedback(feedback(user, id)).await.unwrap();
+        }
+        // Without a debounce the user whose last event is oldest is due first.
+        let first = worker_on(&store);
+        assert_eq!(retrained(first.retrain_next().await.unwrap()), "b");
+        assert_eq!(store.pending_retrains().await.unwrap(), 1);
+        drop(first);
+
+        // a waited when the first worker stopped and b did not: only a is retrained.
+        let second = worker_on(&store);
+        assert_eq!(retrained(second.retrain_next().await.unwrap()), "a");
+        assert_eq!(second.retrain_next().await.unwrap(), Step::Idle(None));
+        // New feedback is read from the log as it comes.
+        store.append_feedback(feedback("b", "2")).await.unwrap();
+        assert_eq!(retrained(second.retrain_next().await.unwrap()), "b");
+        assert_eq!(second.retrain_next().await.unwrap(), Step::Idle(None));
+        assert_eq!(store.pending_retrains().await.unwrap(), 0);
+        // The watermark is stored at most once a second: the next claim after that stores
+        // the end of the log, as everything in it is trained.
+        tokio::time::sleep(Duration::from_millis(1_100)).await;
+        assert_eq!(second.retrain_next().await.unwrap(), Step::Idle(None));
+        assert_eq!(store.retrain_watermark().await.unwrap(), 4);
+    }
+
     #[test]
     fn a_new_mark_falls_due_a_debounce_or_the_max_delay_from_now_whichever_is_sooner() {
         assert_eq!(timing(250, 5000).soonest_due(), Duration::from_millis(250));

@@ -83,17 +83,17 @@ impl Worker {
                 break;
             }
         }
-        let watermark = schedule.watermark();
-        if watermark > *stored_watermark
-            && stored_at.is_none_or(|at| at.elapsed() >= WATERMARK_EVERY)
-        {
-            // Not worth failing a claim for: the next one tries again.
-            match self.store.advance_retrain_watermark(watermark).await {
-                Ok(()) => {
-                    *stored_watermark = watermark;
-                    *stored_at = Some(Instant::now());
+        // The watermark is a walk of every waiting user, so it is looked at once a second,
+        // not at every claim.
+        if stored_at.is_none_or(|at| at.elapsed() >= WATERMARK_EVERY) {
+            *stored_at = Some(Instant::now());
+            let watermark = schedule.watermark();
+            if watermark > *stored_watermark {
+                // Not worth failing a claim for: the next look tries again.
+                match self.store.advance_retrain_watermark(watermark).await {
+                    Ok(()) => *stored_watermark = watermark,
+                    Err(e) => tracing::warn!(error = %e, "cannot store the retrain watermark"),
                 }
-                Err(e) => tracing::warn!(error = %e, "cannot store the retrain watermark"),
             }
         }
         Ok(schedule.claim(Timestamp::unix_ms_now()))

@@ -812,9 +812,8 @@ mod tests {
             old.run_direct(None, &mut conn, false).await.unwrap();
             // Seqs: a1 b1 a2 c1 b2 a3. a is trained through 3, b through 2, c through 4, so
             // b2 (5) and a3 (6) are untrained and a and b are marked.
-            let mut sql = String::from(
-                "INSERT INTO users VALUES ('a', 1, ''), ('b', 2, ''), ('c', 3, '');",
-            );
+            let mut sql =
+                String::from("INSERT INTO users VALUES ('a', 1, ''), ('b', 2, ''), ('c', 3, '');");
             for user in ["a", "b", "a", "c", "b", "a"] {
                 sql.push_str(&format!(
                     "INSERT INTO feedback (user_id, event_id, front_gap_m, rear_gap_m,
