@@ -83,9 +83,9 @@ pub trait Store: Send + Sync {
     /// Erases everything stored for the user; `false` when there was nothing.
     async fn erase_user(&self, user: &UserId) -> Result<bool, StoreError>;
 
-    /// The feedback events after seq `after` that no gate run has covered, in seq order, up
-    /// to about `max_events` of the log read at once.
-    async fn untrained_feedback(&self, after: i64, max_events: i64) -> Result<LogRead, StoreError>;
+    /// The feedback events in the `span` seqs after `after` (fewer at the log's end) that no
+    /// gate run has covered, in seq order.
+    async fn untrained_feedback(&self, after: i64, span: i64) -> Result<LogRead, StoreError>;
     /// The seq at or below which every event has been trained on: where the worker's
     /// schedule starts reading after a restart.
     async fn retrain_watermark(&self) -> Result<i64, StoreError>;

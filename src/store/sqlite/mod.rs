@@ -228,14 +228,14 @@ impl Store for SqliteStore {
         }
     }
 
-    async fn untrained_feedback(&self, after: i64, max_events: i64) -> Result<LogRead, StoreError> {
+    async fn untrained_feedback(&self, after: i64, span: i64) -> Result<LogRead, StoreError> {
         // One snapshot for the log's end and the range read, so nothing between is missed.
         let mut tx = self.pool.begin().await?;
         let newest: i64 = sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM feedback")
             .fetch_one(&mut *tx)
             .await?
             .try_get(0)?;
-        let read_through = newest.min(after.saturating_add(max_events.max(1)));
+        let read_through = newest.min(after.saturating_add(span.max(1)));
         let rows = sqlx::query(UNTRAINED_SQL)
             .bind(after)
             .bind(read_through)
