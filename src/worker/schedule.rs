@@ -28,7 +28,7 @@ pub enum Claim {
 #[derive(Debug, Clone)]
 struct Waiting {
     incarnation: i64,
-    /// No event of the user at or below this seq is untrained.
+    /// Every event of the user at or below this seq has been trained on.
     trained_below: i64,
     /// The newest event's seq.
     last_seq: i64,
