@@ -701,8 +701,13 @@ mod tests {
     }
 
     async fn temp_store(dir: &tempfile::TempDir) -> (SqliteStore, tokio::task::JoinHandle<()>) {
+        store_at(&format!("sqlite://{}", dir.path().join("t.db").display())).await
+    }
+
+    /// The store on the database at `url`, with the writer's settings the tests use.
+    async fn store_at(url: &str) -> (SqliteStore, tokio::task::JoinHandle<()>) {
         let settings = SqliteSettings {
-            url: format!("sqlite://{}", dir.path().join("t.db").display()),
+            url: url.to_string(),
             max_batch: 64,
             readers: 2,
             batch_wait: Duration::from_millis(10),
@@ -839,28 +844,15 @@ mod tests {
                 .unwrap();
             sqlx::Connection::close(conn).await.unwrap();
 
-            let settings = SqliteSettings {
-                url: url.clone(),
-                max_batch: 64,
-                readers: 2,
-                batch_wait: Duration::from_millis(10),
-            };
-            let (store, _writer) = SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
-                .await
-                .unwrap();
+            let (store, _writer) = store_at(&url).await;
             assert_eq!(store.retrain_watermark().await.unwrap(), watermark);
             let read = store.untrained_feedback(watermark, 100).await.unwrap();
-            let users: Vec<(i64, String)> = read
-                .events
-                .iter()
-                .map(|e| (e.seq, e.user_id.to_string()))
-                .collect();
-            let expected: &[(i64, String)] = if with_marks {
-                &[(5, "b".into()), (6, "a".into())]
+            let expected: &[(i64, String, i64, i64)] = if with_marks {
+                &[(5, "b".into(), 2, 10), (6, "a".into(), 1, 10)]
             } else {
                 &[]
             };
-            assert_eq!(users, expected);
+            assert_eq!(untrained(&read), expected);
             let marks_table: i64 = sqlx::query_scalar(
                 "SELECT COUNT(*) FROM sqlite_schema WHERE name LIKE 'retrain_marks%'",
             )
