@@ -50,6 +50,8 @@ pub struct Metrics {
     pub trainings_running: Gauge,
     /// Users waiting for a retrain, set at scrape time.
     pub retrain_queue: Gauge,
+    /// 1 while this process's retraining worker runs (it holds the database's worker lock).
+    pub worker_active: Gauge,
     write_batch: Histogram,
 }
 
@@ -72,6 +74,7 @@ impl Default for Metrics {
         let retrains = Family::<OutcomeLabels, Counter>::default();
         let trainings_running = Gauge::default();
         let retrain_queue = Gauge::default();
+        let worker_active = Gauge::default();
         let write_batch = Histogram::new(exponential_buckets(1.0, 2.0, 11));
         registry.register(
             "http_request_duration_seconds",
@@ -107,6 +110,11 @@ impl Default for Metrics {
             retrain_queue.clone(),
         );
         registry.register(
+            "worker_active",
+            "1 while this process's retraining worker runs; 0 with --role api, or while another process's worker holds the database",
+            worker_active.clone(),
+        );
+        registry.register(
             "write_batch_size",
             "Write requests committed per transaction",
             write_batch.clone(),
@@ -118,6 +126,7 @@ impl Default for Metrics {
             retrains,
             trainings_running,
             retrain_queue,
+            worker_active,
             write_batch,
         }
     }

@@ -17,6 +17,7 @@ use types::{
     Appended, GateRecord, GateRecorded, LogRead, NewDemonstration, NewFeedback, NewToken,
     PopulationInput, PopulationRecord, PopulationRow, Readiness, RetrainJob, ServedPolicy,
     StoredDemonstration, StoredFeedback, TokenRecord, UserModelRow, UserSummaryRow, VersionRow,
+    WorkerLock,
 };
 
 /// A store failure. Every variant is the server's problem, not the client's.
@@ -86,6 +87,9 @@ pub trait Store: Send + Sync {
     /// The feedback events in the `span` seqs after `after` (fewer at the log's end) that no
     /// gate run has covered, in seq order.
     async fn untrained_feedback(&self, after: i64, span: i64) -> Result<LogRead, StoreError>;
+    /// Takes the database's worker lock, for as long as the returned guard lives: `None`
+    /// while another holder (another process, or another store on the same file) has it.
+    async fn lock_worker(&self) -> Result<Option<WorkerLock>, StoreError>;
     /// The seq at or below which every event has been trained on: where the worker's
     /// schedule starts reading after a restart.
     async fn retrain_watermark(&self) -> Result<i64, StoreError>;

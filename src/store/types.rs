@@ -210,6 +210,27 @@ pub struct LogRead {
     pub more: bool,
 }
 
+/// This process's hold on a database's retraining worker, see
+/// [`Store::lock_worker`](super::Store::lock_worker): while it lives no other holder's worker
+/// runs on the same database. Dropping it (or the process ending) releases it.
+#[derive(Debug)]
+pub struct WorkerLock {
+    /// The locked file; `None` for a database no other process can open.
+    _held: Option<std::fs::File>,
+}
+
+impl WorkerLock {
+    /// A lock held on `file`, released when the file is closed.
+    pub fn held(file: std::fs::File) -> Self {
+        Self { _held: Some(file) }
+    }
+
+    /// The lock of a database that only this process can open (in memory).
+    pub fn unshared() -> Self {
+        Self { _held: None }
+    }
+}
+
 /// A gate run to record.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GateRecord {

@@ -34,7 +34,7 @@ use crate::domain::ids::UserId;
 use crate::learn::gate::{GateSettings, Verdict};
 use crate::learn::trainer::ValidHyperparams;
 use crate::metrics::Metrics;
-use crate::store::types::RetrainTiming;
+use crate::store::types::{RetrainTiming, WorkerLock};
 use crate::store::{Store, StoreError};
 
 /// The worker's settings.
@@ -212,14 +212,62 @@ impl Worker {
         }
     }
 
-    /// Starts `training_threads` loops.
+    /// Starts the worker: once this process holds the database's worker lock (one worker per
+    /// database, `store::sqlite::worker_lock`), `training_threads` loops, which keep the lock
+    /// until the last of them has stopped.
     pub fn spawn(
         self: &Arc<Self>,
         tracker: &tokio_util::task::TaskTracker,
         shutdown: &CancellationToken,
     ) {
+        tracker.spawn(Arc::clone(self).run_locked(shutdown.clone()));
+    }
+
+    async fn run_locked(self: Arc<Self>, shutdown: CancellationToken) {
+        let Some(_lock) = self.wait_for_lock(&shutdown).await else {
+            return;
+        };
+        self.metrics.worker_active.set(1);
+        let mut loops = tokio::task::JoinSet::new();
         for _ in 0..self.settings.training_threads.max(1) {
-            tracker.spawn(Arc::clone(self).run(shutdown.clone()));
+            loops.spawn(Arc::clone(&self).run(shutdown.clone()));
+        }
+        while loops.join_next().await.is_some() {}
+        self.metrics.worker_active.set(0);
+    }
+
+    /// Takes the worker lock, trying again every poll interval while another process's worker
+    /// holds it (it is free the moment that process ends); `None` on shutdown.
+    async fn wait_for_lock(&self, shutdown: &CancellationToken) -> Option<WorkerLock> {
+        // What the last attempt found and logged (`None` inside: held elsewhere; `Some`: an
+        // error), so a long wait logs its reason once, not every poll.
+        let mut told: Option<Option<String>> = None;
+        loop {
+            let error = match self.store.lock_worker().await {
+                Ok(Some(lock)) => {
+                    if told.is_some() {
+                        tracing::info!("took the database's worker lock: this process retrains");
+                    }
+                    return Some(lock);
+                }
+                Ok(None) => None,
+                Err(e) => Some(e.to_string()),
+            };
+            if told.as_ref() != Some(&error) {
+                match &error {
+                    None => tracing::warn!(
+                        "another process's worker retrains on this database; this one waits until it stops"
+                    ),
+                    Some(e) => {
+                        tracing::warn!(error = %e, "cannot take the database's worker lock; trying again")
+                    }
+                }
+                told = Some(error);
+            }
+            tokio::select! {
+                () = shutdown.cancelled() => return None,
+                () = tokio::time::sleep(self.settings.poll_interval) => {}
+            }
         }
     }
 }

@@ -5,7 +5,9 @@ use serde_json::json;
 use tactician::config::Role;
 use tactician::sim::subjects::PANEL;
 
-use crate::helpers::{ctx_json, session, spawn_app, start, test_settings};
+use std::time::Duration;
+
+use crate::helpers::{ctx_json, eventually, session, spawn_app, start, test_settings};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn events_models_versions_and_pending_retrains_survive_a_restart() {
@@ -61,5 +63,49 @@ async fn events_models_versions_and_pending_retrains_survive_a_restart() {
         first_reason.starts_with("210 feedback events"),
         "{first_reason}"
     );
+    drop(dir);
+}
+
+/// Two full processes on one database, as in a rolling restart's overlap: one worker
+/// retrains, the other waits, and takes over when the first process stops.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_processes_on_one_database_retrain_with_one_worker() {
+    const ACTIVE: &str = "tactician_worker_active";
+    const RETRAINS: &str = "tactician_retrains_total";
+    let first = spawn_app().await;
+    eventually(Duration::from_secs(10), "the first worker", || async {
+        (first.metric(ACTIVE).await == 1.0).then_some(())
+    })
+    .await;
+    let second = start(test_settings(&first.db_path), first.db_path.clone()).await;
+
+    // Feedback through the second process is retrained by the first one's worker.
+    let s = session(&PANEL[0], 3);
+    second.post_session("shared", &s).await;
+    let trained = second.settled_model("shared").await;
+    assert_eq!(trained["feedback_events"], 180);
+    assert!(first.metric(RETRAINS).await >= 1.0);
+    assert_eq!(
+        second.metric(RETRAINS).await,
+        0.0,
+        "the second worker waits"
+    );
+    assert_eq!(second.metric(ACTIVE).await, 0.0);
+
+    // Once the first process stops, the second's worker takes over.
+    let (_, dir) = first.stop().await;
+    eventually(Duration::from_secs(10), "the second worker", || async {
+        (second.metric(ACTIVE).await == 1.0).then_some(())
+    })
+    .await;
+    for (i, demo) in s.test_set.iter().take(30).enumerate() {
+        let body = json!({"event_id": format!("late-{i}"), "reward": 1,
+                          "context": ctx_json(&demo.context), "action": demo.action.as_str()});
+        assert_eq!(second.feedback("shared", body).await.0, StatusCode::CREATED);
+    }
+    let after = second.settled_model("shared").await;
+    assert_eq!(after["feedback_events"], 210);
+    assert!(second.metric(RETRAINS).await >= 1.0);
+    second.stop().await;
     drop(dir);
 }

@@ -8,6 +8,7 @@
 mod feedback_batch;
 mod rows;
 pub mod tokens;
+mod worker_lock;
 mod writer;
 mod writes;
 
@@ -26,7 +27,7 @@ use super::types::{
     Appended, GateRecord, GateRecorded, LogRead, NewDemonstration, NewFeedback, NewToken,
     PopulationInput, PopulationRecord, PopulationRow, PopulationVersion, Readiness, RetrainJob,
     ServedPolicy, StoredDemonstration, StoredFeedback, TokenRecord, UntrainedEvent, UserModelRow,
-    UserSummaryRow, VersionRow,
+    UserSummaryRow, VersionRow, WorkerLock,
 };
 use super::{ChangeSink, Store, StoreError};
 use crate::domain::ids::UserId;
@@ -260,6 +261,15 @@ impl Store for SqliteStore {
             read_through: read_through.max(after),
             more: newest > read_through,
         })
+    }
+
+    async fn lock_worker(&self) -> Result<Option<WorkerLock>, StoreError> {
+        // SQLite's own name for the file (absolute, empty in memory), whatever the URL said.
+        let file: String =
+            sqlx::query_scalar("SELECT file FROM pragma_database_list WHERE name = 'main'")
+                .fetch_one(&self.pool)
+                .await?;
+        worker_lock::try_lock(&file)
     }
 
     async fn retrain_watermark(&self) -> Result<i64, StoreError> {
@@ -1038,6 +1048,23 @@ mod tests {
             (after_first + 2, 3),
             "c and the counter"
         );
+    }
+
+    /// The worker lock goes by the file SQLite opened, however the URL spells it: a second
+    /// store on the same database waits for the first to let go.
+    #[tokio::test]
+    async fn two_stores_on_one_database_share_one_worker_lock() {
+        let dir = tempfile::tempdir().unwrap();
+        let (first, _w1) = temp_store(&dir).await;
+        let same = format!("sqlite://{}/./t.db", dir.path().display());
+        let (second, _w2) = store_at(&same).await;
+        let held = first.lock_worker().await.unwrap().expect("free at first");
+        assert!(second.lock_worker().await.unwrap().is_none());
+        let other_dir = tempfile::tempdir().unwrap();
+        let (other, _w3) = temp_store(&other_dir).await;
+        assert!(other.lock_worker().await.unwrap().is_some());
+        drop(held);
+        assert!(second.lock_worker().await.unwrap().is_some());
     }
 
     /// Every feedback batch may advance the counter, so its MAX must stay one index seek.
