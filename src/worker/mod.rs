@@ -275,32 +275,13 @@ impl Worker {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::sqlite::test_support::{event, temp_store};
     use tokio::time::Instant;
 
     fn timing(debounce_ms: i64, max_delay_ms: i64) -> RetrainTiming {
         RetrainTiming {
             debounce_ms,
             max_delay_ms,
-        }
-    }
-
-    fn feedback(user: &str, id: &str) -> crate::store::types::NewFeedback {
-        use crate::domain::action::{Action, Reward};
-        use crate::domain::ids::EventId;
-        let now = crate::domain::timestamp::Timestamp::now();
-        crate::store::types::NewFeedback {
-            user_id: UserId::parse(user).unwrap(),
-            event_id: EventId::parse(id).unwrap(),
-            decision_id: None,
-            context: crate::domain::context::Context::new([50.0, 30.0, 90.0]).unwrap(),
-            action: Action::LaneKeep,
-            reward: Reward::Agree,
-            propensity: 1.0,
-            policy_source: None,
-            model_version: None,
-            occurred_at: now,
-            received_at: now,
-            fingerprint: [id.len() as u8; 32],
         }
     }
 
@@ -325,23 +306,10 @@ mod tests {
     #[tokio::test]
     async fn a_new_worker_retrains_what_waited_and_nothing_trained() {
         let dir = tempfile::tempdir().unwrap();
-        let settings = crate::store::sqlite::SqliteSettings {
-            url: format!("sqlite://{}", dir.path().join("t.db").display()),
-            max_batch: 64,
-            readers: 2,
-            batch_wait: Duration::from_millis(1),
-        };
-        struct Ignore;
-        impl crate::store::ChangeSink for Ignore {
-            fn apply(&self, _: &crate::store::Change) {}
-        }
-        let (store, _writer) =
-            crate::store::sqlite::SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
-                .await
-                .unwrap();
+        let (store, _writer) = temp_store(&dir).await;
         let store = Arc::new(store);
-        for (user, id) in [("a", "1"), ("b", "1"), ("a", "2")] {
-            store.append_feedback(feedback(user, id)).await.unwrap();
+        for (user, id, ms) in [("a", "1", 1_000), ("b", "1", 2_000), ("a", "2", 3_000)] {
+            store.append_feedback(event(user, id, ms)).await.unwrap();
         }
         // Without a debounce the user whose last event is oldest is due first.
         let first = worker_on(&store);
@@ -354,7 +322,7 @@ mod tests {
         assert_eq!(retrained(second.retrain_next().await.unwrap()), "a");
         assert_eq!(second.retrain_next().await.unwrap(), Step::Idle(None));
         // New feedback is read from the log as it comes.
-        store.append_feedback(feedback("b", "2")).await.unwrap();
+        store.append_feedback(event("b", "2", 4_000)).await.unwrap();
         assert_eq!(retrained(second.retrain_next().await.unwrap()), "b");
         assert_eq!(second.retrain_next().await.unwrap(), Step::Idle(None));
         assert_eq!(store.pending_retrains().await.unwrap(), 0);

@@ -7,6 +7,8 @@
 
 mod feedback_batch;
 mod rows;
+#[cfg(test)]
+pub mod test_support;
 pub mod tokens;
 mod worker_lock;
 mod writer;
@@ -682,50 +684,9 @@ impl Store for SqliteStore {
 
 #[cfg(test)]
 mod tests {
+    use super::test_support::{event, store_at, temp_store};
     use super::*;
-    use crate::domain::action::{Action, Reward};
-    use crate::domain::context::Context;
-    use crate::domain::ids::EventId;
     use crate::domain::timestamp::Timestamp;
-
-    struct Ignore;
-    impl ChangeSink for Ignore {
-        fn apply(&self, _: &crate::store::Change) {}
-    }
-
-    fn event(user: &str, id: &str, received_ms: i64) -> NewFeedback {
-        NewFeedback {
-            user_id: UserId::parse(user).unwrap(),
-            event_id: EventId::parse(id).unwrap(),
-            decision_id: None,
-            context: Context::new([50.0, 30.0, 90.0]).unwrap(),
-            action: Action::LaneKeep,
-            reward: Reward::Agree,
-            propensity: 1.0,
-            policy_source: None,
-            model_version: None,
-            occurred_at: Timestamp::from_unix_ms(received_ms),
-            received_at: Timestamp::from_unix_ms(received_ms),
-            fingerprint: [id.len() as u8; 32],
-        }
-    }
-
-    async fn temp_store(dir: &tempfile::TempDir) -> (SqliteStore, tokio::task::JoinHandle<()>) {
-        store_at(&format!("sqlite://{}", dir.path().join("t.db").display())).await
-    }
-
-    /// The store on the database at `url`, with the writer's settings the tests use.
-    async fn store_at(url: &str) -> (SqliteStore, tokio::task::JoinHandle<()>) {
-        let settings = SqliteSettings {
-            url: url.to_string(),
-            max_batch: 64,
-            readers: 2,
-            batch_wait: Duration::from_millis(10),
-        };
-        SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
-            .await
-            .unwrap()
-    }
 
     /// The steps of `sql`'s query plan (its parameters unbound, so NULL), on one of the
     /// store's connections after `setup`.
