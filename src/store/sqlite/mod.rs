@@ -1011,14 +1011,17 @@ mod tests {
         );
     }
 
-    /// The worker lock goes by the file SQLite opened, however the URL spells it: a second
-    /// store on the same database waits for the first to let go.
+    /// The worker lock goes by the file SQLite opened, however the URL names it (SQLite
+    /// resolves symbolic links): a second store on the same database waits for the first to
+    /// let go.
+    #[cfg(unix)]
     #[tokio::test]
     async fn two_stores_on_one_database_share_one_worker_lock() {
         let dir = tempfile::tempdir().unwrap();
         let (first, _w1) = temp_store(&dir).await;
-        let same = format!("sqlite://{}/./t.db", dir.path().display());
-        let (second, _w2) = store_at(&same).await;
+        let link = dir.path().join("link.db");
+        std::os::unix::fs::symlink(dir.path().join("t.db"), &link).unwrap();
+        let (second, _w2) = store_at(&format!("sqlite://{}", link.display())).await;
         let held = first.lock_worker().await.unwrap().expect("free at first");
         assert!(second.lock_worker().await.unwrap().is_none());
         let other_dir = tempfile::tempdir().unwrap();
