@@ -1,11 +1,12 @@
-//! Stopping and starting the server on the same file keeps everything.
+//! Stopping and starting the server on the same file keeps everything; two servers on one
+//! file share it, with one retraining worker between them.
+
+use std::time::Duration;
 
 use reqwest::StatusCode;
 use serde_json::json;
 use tactician::config::Role;
 use tactician::sim::subjects::PANEL;
-
-use std::time::Duration;
 
 use crate::helpers::{ctx_json, eventually, session, spawn_app, start, test_settings};
 
