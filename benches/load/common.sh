@@ -40,9 +40,11 @@ start_server() {
 # three" the mean of the two smallest.
 median() { sort -g | awk 'NF { a[++n] = $1 } END { print (n % 2) ? a[(n + 1) / 2] : (a[n / 2] + a[n / 2 + 1]) / 2 }'; }
 
-# busy_jiffies — the machine's CPU time so far, in clock ticks (1/100 s): user, system and
-# interrupts; idle, I/O wait and time stolen by the hypervisor excluded.
+# busy_jiffies — the machine's CPU time so far, in clock ticks (`getconf CLK_TCK` a second), all
+# CPUs together: user, nice, system and interrupts; idle, I/O wait and time stolen by the
+# hypervisor excluded. cpu_count — how many CPUs that sums over.
 busy_jiffies() { awk '/^cpu / { print $2 + $3 + $4 + $7 + $8 }' /proc/stat; }
+cpu_count() { grep -c '^cpu[0-9]' /proc/stat; }
 
 rss_kib() { awk '/^VmRSS/ {print $2}' "/proc/$1/status"; }
 hwm_kib() { awk '/^VmHWM/ {print $2}' "/proc/$1/status"; }

@@ -113,7 +113,7 @@ bench_feedback() {
         TACTICIAN_ADMIN_TOKEN=$TOKEN start_server "feedback-$round"
         local busy_before; busy_before=$(busy_jiffies)
         read -r r p < <(MODE=feedback wrk_run "http://$address" "$lua/requests.lua"); fb+=" $r"; fp+=" $p"
-        cpu+=" $(awk -v j="$(( $(busy_jiffies) - busy_before ))" -v r="$r" -v d="$DURATION" 'BEGIN { printf "%.0f", j * 10000 / (r * d) }')"
+        cpu+=" $(awk -v j="$(( $(busy_jiffies) - busy_before ))" -v hz="$(getconf CLK_TCK)" -v r="$r" -v d="$DURATION" 'BEGIN { printf "%.0f", j / hz * 1e6 / (r * d) }')"
         kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
         read -r r p < <(MODE=decisions wrk_run "http://$ceiling" "$lua/requests.lua"); cl+=" $r"
     done
@@ -122,10 +122,10 @@ bench_feedback() {
     b=$(tr ' ' '\n' <<< "$base" | median); f=$(tr ' ' '\n' <<< "$fb" | median); c=$(tr ' ' '\n' <<< "$cl" | median)
     awk -v b="$b" -v f="$f" -v c="$c" -v p="$(tr ' ' '\n' <<< "$fp" | median)" 'BEGIN {
         printf "feedback   durable baseline %6.0f rows/s | feedback %6.0f req/s p99 %.2f ms | %.2fx the baseline, %.2fx the ceiling (%.0f req/s)\n", b, f, p, f / b, f / c, c }'
-    # The machine's busy time over the feedback runs (server, wrk and kernel together): with
-    # every core busy, no more events a second than this fits, whatever the disk.
-    awk -v u="$(tr ' ' '\n' <<< "$cpu" | median)" -v n="$(nproc)" 'BEGIN {
-        printf "feedback   machine CPU %.0f µs an event (median): at most %.0f events/s on %d cores fully busy\n", u, n * 1e6 / u, n }'
+    # The machine's busy time over the feedback runs (server, wrk and kernel together) per
+    # event answered: what the rate would be at this cost with every core busy.
+    awk -v u="$(tr ' ' '\n' <<< "$cpu" | median)" -v n="$(cpu_count)" 'BEGIN {
+        printf "feedback   machine CPU %.0f µs an event (median): %.0f events/s at that cost with all %d cores busy\n", u, n * 1e6 / u, n }'
     kill "$ceiling_pid"; wait "$ceiling_pid" 2>/dev/null || true
 }
 

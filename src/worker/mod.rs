@@ -232,7 +232,28 @@ impl Worker {
         for _ in 0..self.settings.training_threads.max(1) {
             loops.spawn(Arc::clone(&self).run(shutdown.clone()));
         }
-        while loops.join_next().await.is_some() {}
+        // A loop ends on shutdown only, unless it panicked: a bug, but while this process holds
+        // the lock no other can retrain, so a loop that died is replaced (after a pause, in case
+        // it dies again at once).
+        while let Some(ended) = loops.join_next().await {
+            if shutdown.is_cancelled() {
+                continue;
+            }
+            if let Err(e) = ended {
+                tracing::error!(error = %e, "a worker loop died; starting another");
+            }
+            let (worker, shutdown, pause) = (
+                Arc::clone(&self),
+                shutdown.clone(),
+                self.settings.poll_interval,
+            );
+            loops.spawn(async move {
+                tokio::select! {
+                    () = shutdown.cancelled() => {}
+                    () = tokio::time::sleep(pause) => worker.run(shutdown).await,
+                }
+            });
+        }
         self.metrics.worker_active.set(0);
     }
 

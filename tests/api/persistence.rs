@@ -8,7 +8,7 @@ use serde_json::json;
 use tactician::config::Role;
 use tactician::sim::subjects::PANEL;
 
-use crate::helpers::{ctx_json, eventually, session, spawn_app, start, test_settings};
+use crate::helpers::{TestApp, ctx_json, eventually, session, spawn_app, start, test_settings};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn events_models_versions_and_pending_retrains_survive_a_restart() {
@@ -67,12 +67,21 @@ async fn events_models_versions_and_pending_retrains_survive_a_restart() {
     drop(dir);
 }
 
+const RETRAINS: &str = "tactician_retrains_total";
+
+/// `Some` once `app`'s worker has retrained a user (the population model does not count); the
+/// counter moves just after the verdict commits, so callers poll.
+async fn retrained_a_user(app: &TestApp) -> Option<()> {
+    let all = app.metric(RETRAINS).await;
+    let population = app.metric_with(RETRAINS, r#"outcome="population""#).await;
+    (all - population >= 1.0).then_some(())
+}
+
 /// Two full processes on one database, as in a rolling restart's overlap: one worker
 /// retrains, the other waits, and takes over when the first process stops.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_processes_on_one_database_retrain_with_one_worker() {
     const ACTIVE: &str = "tactician_worker_active";
-    const RETRAINS: &str = "tactician_retrains_total";
     let first = spawn_app().await;
     eventually(Duration::from_secs(10), "the first worker", || async {
         (first.metric(ACTIVE).await == 1.0).then_some(())
@@ -85,7 +94,12 @@ async fn two_processes_on_one_database_retrain_with_one_worker() {
     second.post_session("shared", &s).await;
     let trained = second.settled_model("shared").await;
     assert_eq!(trained["feedback_events"], 180);
-    assert!(first.metric(RETRAINS).await >= 1.0);
+    eventually(
+        Duration::from_secs(10),
+        "the first worker's retrains",
+        || retrained_a_user(&first),
+    )
+    .await;
     assert_eq!(
         second.metric(RETRAINS).await,
         0.0,
@@ -106,7 +120,12 @@ async fn two_processes_on_one_database_retrain_with_one_worker() {
     }
     let after = second.settled_model("shared").await;
     assert_eq!(after["feedback_events"], 210);
-    assert!(second.metric(RETRAINS).await >= 1.0);
+    eventually(
+        Duration::from_secs(10),
+        "the second worker's retrains",
+        || retrained_a_user(&second),
+    )
+    .await;
     second.stop().await;
     drop(dir);
 }

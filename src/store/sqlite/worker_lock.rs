@@ -5,9 +5,10 @@
 //! overlaps two processes, or a second `--role worker` started by mistake. The worker that runs
 //! holds an exclusive advisory lock (`flock`) on a file beside the database,
 //! `<database>.worker-lock`; any other waits for it. The kernel drops the lock when the holding
-//! process ends, however it ends, so a crashed worker leaves nothing stale behind, and the file
-//! itself is only ever a name to lock. SQLite's own locks are on the database and its `-shm`
-//! file and are not touched.
+//! process ends, however it ends, so a crashed worker leaves nothing stale behind. The file's
+//! contents are never read or written, but it must stay while servers run: a new file under
+//! the name would be a new lock. SQLite's own locks are on the database and its `-shm` file and
+//! are not touched.
 
 use std::fs::{OpenOptions, TryLockError};
 use std::path::PathBuf;
@@ -30,12 +31,20 @@ pub fn try_lock(database_file: &str) -> Result<Option<WorkerLock>, StoreError> {
     let path = lock_path(database_file);
     let unavailable =
         |e: std::io::Error| StoreError::Unavailable(format!("worker lock {}: {e}", path.display()));
-    let file = OpenOptions::new()
+    // A lock file made by another user (a server once run as root) may not be writable, and
+    // a lock needs none: only creating the file does.
+    let file = match OpenOptions::new()
         .create(true)
         .truncate(false)
         .write(true)
         .open(&path)
-        .map_err(unavailable)?;
+    {
+        Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
+            OpenOptions::new().read(true).open(&path)
+        }
+        opened => opened,
+    }
+    .map_err(unavailable)?;
     match file.try_lock() {
         Ok(()) => Ok(Some(WorkerLock::held(file))),
         Err(TryLockError::WouldBlock) => Ok(None),
@@ -72,6 +81,20 @@ mod tests {
         let first = try_lock("").unwrap();
         assert!(first.is_some());
         assert!(try_lock("").unwrap().is_some());
+    }
+
+    /// What the fallback for a lock file this user may not write relies on: a file opened
+    /// read-only takes the same lock.
+    #[test]
+    fn a_read_only_open_of_the_lock_file_locks_it_too() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = dir.path().join("t.db").display().to_string();
+        drop(try_lock(&db).unwrap());
+        let read_only = OpenOptions::new().read(true).open(lock_path(&db)).unwrap();
+        read_only.try_lock().unwrap();
+        assert!(try_lock(&db).unwrap().is_none());
+        drop(read_only);
+        assert!(try_lock(&db).unwrap().is_some());
     }
 
     #[test]
