@@ -69,12 +69,15 @@ async fn events_models_versions_and_pending_retrains_survive_a_restart() {
 
 const RETRAINS: &str = "tactician_retrains_total";
 
-/// `Some` once `app`'s worker has retrained a user (the population model does not count); the
-/// counter moves just after the verdict commits, so callers poll.
-async fn retrained_a_user(app: &TestApp) -> Option<()> {
-    let all = app.metric(RETRAINS).await;
-    let population = app.metric_with(RETRAINS, r#"outcome="population""#).await;
-    (all - population >= 1.0).then_some(())
+/// Waits until `app`'s worker has retrained a user (the population model does not count); the
+/// counter moves just after the verdict commits, so a settled model does not mean it has.
+async fn until_a_user_retrain(app: &TestApp, whose: &str) {
+    eventually(Duration::from_secs(10), whose, || async {
+        let all = app.metric(RETRAINS).await;
+        let population = app.metric_with(RETRAINS, r#"outcome="population""#).await;
+        (all - population >= 1.0).then_some(())
+    })
+    .await;
 }
 
 /// Two full processes on one database, as in a rolling restart's overlap: one worker
@@ -94,12 +97,7 @@ async fn two_processes_on_one_database_retrain_with_one_worker() {
     second.post_session("shared", &s).await;
     let trained = second.settled_model("shared").await;
     assert_eq!(trained["feedback_events"], 180);
-    eventually(
-        Duration::from_secs(10),
-        "the first worker's retrains",
-        || retrained_a_user(&first),
-    )
-    .await;
+    until_a_user_retrain(&first, "the first worker's retrains").await;
     assert_eq!(
         second.metric(RETRAINS).await,
         0.0,
@@ -120,12 +118,7 @@ async fn two_processes_on_one_database_retrain_with_one_worker() {
     }
     let after = second.settled_model("shared").await;
     assert_eq!(after["feedback_events"], 210);
-    eventually(
-        Duration::from_secs(10),
-        "the second worker's retrains",
-        || retrained_a_user(&second),
-    )
-    .await;
+    until_a_user_retrain(&second, "the second worker's retrains").await;
     second.stop().await;
     drop(dir);
 }
