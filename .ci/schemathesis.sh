@@ -7,7 +7,10 @@ cd "$(dirname "$0")/.."
 root=$PWD
 examples=${1:-100}
 venv="$root/target/schemathesis-venv"
-if [ ! -x "$venv/bin/schemathesis" ]; then
+# A venv whose scripts no longer run (its target dir copied or moved, the system Python
+# replaced) is made again: its scripts name the interpreter by absolute path.
+if ! "$venv/bin/schemathesis" --version > /dev/null 2>&1; then
+    rm -rf "$venv"
     python3 -m venv "$venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check schemathesis==4.32.5
 fi
