@@ -248,11 +248,9 @@ impl Store for SqliteStore {
         let events = rows
             .iter()
             .map(|row| {
-                let user: String = row.try_get("user_id")?;
                 Ok(UntrainedEvent {
                     seq: row.try_get("seq")?,
-                    user_id: UserId::parse(&user)
-                        .map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    user_id: rows::user_id(row, "user_id")?,
                     incarnation: row.try_get("incarnation")?,
                     received_ms: rows::timestamp(row, "received_at")?.unix_ms(),
                 })
@@ -472,7 +470,6 @@ impl Store for SqliteStore {
         .await?;
         rows.iter()
             .map(|row| {
-                let user: String = row.try_get("user_id")?;
                 let active = match row.try_get::<Option<i64>, _>("version")? {
                     None => None,
                     Some(version) => {
@@ -491,8 +488,7 @@ impl Store for SqliteStore {
                     }
                 };
                 Ok(UserSummaryRow {
-                    user_id: UserId::parse(&user)
-                        .map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    user_id: rows::user_id(row, "user_id")?,
                     feedback_events: row.try_get("feedback_events")?,
                     gate: rows::gate_state(row)?,
                     active,
@@ -533,12 +529,7 @@ impl Store for SqliteStore {
                 .bind(i64::from(limit))
                 .fetch_all(&self.pool)
                 .await?;
-        rows.iter()
-            .map(|r| {
-                let text: String = r.try_get(0)?;
-                UserId::parse(&text).map_err(|e| StoreError::Corrupt(e.to_string()))
-            })
-            .collect()
+        rows.iter().map(|r| rows::user_id(r, 0)).collect()
     }
 
     async fn active_policy(&self, user: &UserId) -> Result<Option<ServedPolicy>, StoreError> {
@@ -575,9 +566,8 @@ impl Store for SqliteStore {
         .await?;
         rows.iter()
             .map(|r| {
-                let user: String = r.try_get("user_id")?;
                 Ok((
-                    UserId::parse(&user).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    rows::user_id(r, "user_id")?,
                     ServedPolicy {
                         version: r.try_get("version")?,
                         policy: rows::policy(r)?,
@@ -595,10 +585,8 @@ impl Store for SqliteStore {
         .await?;
         rows.iter()
             .map(|r| {
-                let user: String = r.try_get(0)?;
                 Ok(PopulationInput {
-                    user_id: UserId::parse(&user)
-                        .map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    user_id: rows::user_id(r, 0)?,
                     covered_seq: r.try_get(1)?,
                 })
             })

@@ -6,6 +6,7 @@ use sqlx::sqlite::SqliteRow;
 
 use crate::domain::action::{Action, Reward};
 use crate::domain::context::Context;
+use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::gate::Verdict;
 use crate::learn::network::Policy;
@@ -34,6 +35,15 @@ pub fn action(row: &SqliteRow) -> Result<Action, StoreError> {
 pub fn reward(row: &SqliteRow) -> Result<Reward, StoreError> {
     let value: i64 = row.try_get("reward")?;
     Reward::from_i64(value).ok_or_else(|| corrupt(format!("stored reward {value}")))
+}
+
+/// The user id in `column` (a name or an index).
+pub fn user_id<I: sqlx::ColumnIndex<SqliteRow>>(
+    row: &SqliteRow,
+    column: I,
+) -> Result<UserId, StoreError> {
+    let text: String = row.try_get(column)?;
+    UserId::parse(&text).map_err(corrupt)
 }
 
 pub fn timestamp(row: &SqliteRow, column: &str) -> Result<Timestamp, StoreError> {
