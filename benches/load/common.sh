@@ -46,6 +46,22 @@ median() { sort -g | awk 'NF { a[++n] = $1 } END { print (n % 2) ? a[(n + 1) / 2
 busy_jiffies() { awk '/^cpu / { print $2 + $3 + $4 + $7 + $8 }' /proc/stat; }
 cpu_count() { grep -c '^cpu[0-9]' /proc/stat; }
 
+# with_machine_share NAME COMMAND… — runs COMMAND, then prints how the machine's CPU time went
+# while it ran: the share the hypervisor stole (the machines are shared VMs; in a contended
+# hour a third of the time can go to other guests) and the share left idle. A figure is only
+# comparable with another one taken at a similar steal.
+with_machine_share() {
+    local name=$1; shift
+    local before after
+    before=$(awk '/^cpu / { print $2 + $3 + $4 + $7 + $8, $5 + $6, $9 }' /proc/stat)
+    "$@"
+    after=$(awk '/^cpu / { print $2 + $3 + $4 + $7 + $8, $5 + $6, $9 }' /proc/stat)
+    awk -v n="$name" -v b="$before" -v a="$after" 'BEGIN {
+        split(b, x, " "); split(a, y, " ")
+        busy = y[1] - x[1]; idle = y[2] - x[2]; steal = y[3] - x[3]; all = busy + idle + steal
+        if (all > 0) printf "%-10s machine while it ran: %.0f %% of CPU time stolen by the hypervisor, %.0f %% idle\n", n, 100 * steal / all, 100 * idle / all }'
+}
+
 rss_kib() { awk '/^VmRSS/ {print $2}' "/proc/$1/status"; }
 hwm_kib() { awk '/^VmHWM/ {print $2}' "/proc/$1/status"; }
 

@@ -44,6 +44,9 @@ ensure_fixture() {
         "$load_root/target/release/examples/fixture" "$fixture" "$USERS" 36
     fi
     cp "$fixture" "$work/subject.db"
+    # On disk before anything is timed: the first fsync of a server opening it would
+    # otherwise wait for the whole copy to reach the disk.
+    sync "$work/subject.db"
     # A fixture written before the newest migration is brought up to date here, so start-up
     # figures measure start-up, not a one-off migration.
     "$bin" migrate --database-url "sqlite://$work/subject.db" > /dev/null
@@ -195,12 +198,7 @@ build_release
 ensure_wrk
 ulimit -n 65536 2>/dev/null || true
 case "${1:-all}" in
-    decisions) bench_decisions ;;
-    batch) bench_batch ;;
-    feedback) bench_feedback ;;
-    mixed) bench_mixed ;;
-    retrain) bench_retrain ;;
-    startup) bench_startup ;;
-    all) bench_decisions; bench_batch; bench_feedback; bench_mixed; bench_retrain; bench_startup ;;
+    decisions|batch|feedback|mixed|retrain|startup) with_machine_share "$1" "bench_$1" ;;
+    all) for figure in decisions batch feedback mixed retrain startup; do with_machine_share "$figure" "bench_$figure"; done ;;
     *) echo "unknown figure ${1}" >&2; exit 2 ;;
 esac
