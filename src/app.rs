@@ -223,6 +223,7 @@ pub async fn run(
     tracker.close();
     tracker.wait().await;
     drop(worker);
+    store.close().await;
     drop(store);
     // The writer commits what is queued and stops once the last store handle is gone.
     let _ = writer_task.await;

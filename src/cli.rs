@@ -217,6 +217,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             )
             .await?;
             tx.commit().await?;
+            conn.close().await?;
             println!(
                 "id:    {}\nrole:  {}\ntoken: {}",
                 record.id,
@@ -243,6 +244,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
                     t.name
                 );
             }
+            conn.close().await?;
         }
         TokenCommand::Revoke { id, db } => {
             let mut conn = direct_connection(&db.database_url).await?;
@@ -250,6 +252,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             let revoked =
                 tokens::revoke(&mut tx, id, &crate::domain::timestamp::Timestamp::now()).await?;
             tx.commit().await?;
+            conn.close().await?;
             if !revoked {
                 return Err(format!("no active token has id {id:?}").into());
             }

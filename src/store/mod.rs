@@ -67,6 +67,11 @@ pub trait ChangeSink: Send + Sync {
 /// The operations Tactician needs from durable storage.
 #[async_trait]
 pub trait Store: Send + Sync {
+    /// Closes the readers once nothing else will read, and waits until they are closed; the
+    /// writer closes when the store is dropped. After a clean stop the database is then one
+    /// self-contained file (SQLite folds its write-ahead log in at the last close), safe to
+    /// copy or move.
+    async fn close(&self);
     /// Database reachable and migrated; what it runs on.
     async fn readiness(&self) -> Result<Readiness, StoreError>;
     /// The secret that authenticates decision ids, created on first use and kept.

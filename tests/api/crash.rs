@@ -1,7 +1,8 @@
 //! Crash safety: concurrent clients post feedback while the real binary is killed with
 //! SIGKILL at random moments. Every event that got a 201 (or a 200 duplicate) is stored
 //! exactly once, the file passes `PRAGMA integrity_check`, and retrains pending at a kill
-//! complete after the restart.
+//! complete after the restart. A clean stop (SIGTERM) and the one-shot commands leave the
+//! database as one file.
 //!
 //! `TACTICIAN_CRASH_CYCLES` sets the number of kill/restart cycles (20 by default; CI runs the
 //! default, a longer run is e.g. 200).
@@ -137,8 +138,51 @@ async fn sigterm_stops_every_role_cleanly_with_acknowledged_writes_kept() {
             .await
             .expect("the server did not stop on SIGTERM");
         assert!(exit.unwrap().success(), "{role} exited with an error");
+        assert_one_file(&db, role);
     }
     let (integrity, stored) = inspect(&db).await;
     assert_eq!(integrity, "ok");
     assert_eq!(stored.len(), 2);
+}
+
+/// After a clean stop or a one-shot command the database is one file: SQLite folded its
+/// write-ahead log in when the last connection closed, so the file can be copied on its own.
+fn assert_one_file(db: &std::path::Path, after: &str) {
+    for suffix in ["-wal", "-shm"] {
+        let mut side = db.as_os_str().to_owned();
+        side.push(suffix);
+        assert!(
+            !std::path::Path::new(&side).exists(),
+            "{} is left after {after}",
+            side.to_string_lossy()
+        );
+    }
+}
+
+#[test]
+fn one_shot_commands_leave_the_database_as_one_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("commands.db");
+    let url = format!("sqlite://{}", db.display());
+    let copy = dir.path().join("copy.db");
+    let commands: [&[&str]; 4] = [
+        &["migrate"],
+        &["token", "create", "--role", "admin"],
+        &["token", "list"],
+        &["backup", copy.to_str().unwrap()],
+    ];
+    for args in commands {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_tactician"))
+            .args(args)
+            .args(["--database-url", &url])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_one_file(&db, &args.join(" "));
+    }
+    assert_one_file(&copy, "backup");
 }

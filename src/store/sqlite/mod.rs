@@ -22,7 +22,7 @@ use async_trait::async_trait;
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
-use sqlx::{ConnectOptions, Row};
+use sqlx::{ConnectOptions, Connection, Row};
 
 use super::types::UserImport;
 use super::types::{
@@ -86,6 +86,9 @@ pub async fn migrate(url: &str) -> Result<String, StoreError> {
         .fetch_one(&mut conn)
         .await?
         .try_get(0)?;
+    // Closed, not dropped: a dropped connection is closed later, on sqlx's own thread, and a
+    // process that exits first leaves the WAL behind. The last close folds it into the file.
+    conn.close().await?;
     Ok(version)
 }
 
@@ -113,6 +116,7 @@ pub async fn backup(url: &str, target: &std::path::Path) -> Result<u64, StoreErr
         .bind(path)
         .execute(&mut conn)
         .await?;
+    conn.close().await?;
     let size = std::fs::metadata(target)
         .map(|m| m.len())
         .map_err(|e| StoreError::Unavailable(e.to_string()))?;
@@ -181,6 +185,12 @@ const VERSION_COLUMNS: &str = "version, trained_at, published, verdict, reasons,
 
 #[async_trait]
 impl Store for SqliteStore {
+    async fn close(&self) {
+        // The writer's connection stays open until the store is dropped, so it closes last,
+        // and that last close folds the WAL into the database file.
+        self.pool.close().await;
+    }
+
     async fn readiness(&self) -> Result<Readiness, StoreError> {
         let row = sqlx::query(
             "SELECT sqlite_version(), (SELECT COUNT(*) FROM _sqlx_migrations WHERE success = 1)",
