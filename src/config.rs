@@ -218,6 +218,7 @@ impl ServeArgs {
             } else {
                 0
             },
+            spare_loop: self.role == Role::Worker,
             population_interval_ms: secs_as_millis(self.population_interval_secs),
             population_max_events: self.population_max_events.max(1),
             poll_interval: Duration::from_secs(1),

@@ -2,7 +2,8 @@
 # Sourced, not run. Every server listens on 127.0.0.1 only and is stopped on exit.
 
 load_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
-bin="$load_root/target/release/tactician"
+# TACTICIAN_BIN runs another build (say, a copy of an earlier one) in the same scripts.
+bin="${TACTICIAN_BIN:-$load_root/target/release/tactician}"
 work=$(mktemp -d)
 pids=()
 # A server already stopped by its benchmark is not an error: kill and wait may fail.

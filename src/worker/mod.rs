@@ -12,9 +12,9 @@
 //! `perf.sh mixed`) a loop between jobs would otherwise read the log and claim for every
 //! event, nearly all of them finding nothing due.
 //!
-//! Each of the `training_threads` loops trains on one of as many dedicated, lower-priority
-//! threads (`pool.rs`), so at most that many trainings run at once and request threads never do
-//! CPU-heavy work.
+//! The loops (one per training thread, and in a worker-only process one more: see
+//! [`loop_count`]) train on `training_threads` dedicated, lower-priority threads (`pool.rs`),
+//! so at most that many trainings run at once and request threads never do CPU-heavy work.
 
 mod pool;
 mod population;
@@ -55,6 +55,8 @@ pub struct WorkerSettings {
     /// How much lower than the request threads the training threads run: [`TRAINING_NICE`]
     /// when one process serves requests too, 0 in a worker-only process.
     pub training_nice: i32,
+    /// Run a loop beyond the training threads ([`loop_count`]): in a worker-only process.
+    pub spare_loop: bool,
     /// Shortest time between population retrains, ms.
     pub population_interval_ms: i64,
     /// Most events in the population model's sample.
@@ -130,6 +132,18 @@ fn after_feedback(
     deadline.min(now + timing.soonest_due() / 2)
 }
 
+/// A loop per training thread, and with `spare_loop` one more. A retrain is the training and,
+/// around it, waits for the database (the log read, the user's data, the commit of its gate
+/// record); with a loop per thread the thread idles through those. A spare loop's job waits
+/// in the pool's queue while the others train, so no more trainings run at once than there
+/// are threads, and one user is still in one job at a time (the schedule's claim). Only a
+/// worker-only process has one: there retraining is the process's job, and the spare loop
+/// raised `perf.sh retrain` by half; beside full decision load it made the 200 users of
+/// `perf.sh mixed` retrain half again as often, and decisions ran ≈ 5 % slower.
+fn loop_count(settings: &WorkerSettings) -> usize {
+    settings.training_threads.max(1) + usize::from(settings.spare_loop)
+}
+
 impl Worker {
     /// A worker over `store`, with its training threads started (idle until a loop runs).
     pub fn new(
@@ -137,7 +151,11 @@ impl Worker {
         settings: WorkerSettings,
         metrics: Arc<Metrics>,
     ) -> std::io::Result<Self> {
-        let pool = TrainingPool::new(settings.training_threads, settings.training_nice)?;
+        let pool = TrainingPool::new(
+            settings.training_threads,
+            settings.training_nice,
+            metrics.trainings_running.clone(),
+        )?;
         Ok(Self {
             store,
             settings,
@@ -213,7 +231,7 @@ impl Worker {
     }
 
     /// Starts the worker: once this process holds the database's worker lock (one worker per
-    /// database, `store::sqlite::worker_lock`), `training_threads` loops, which keep the lock
+    /// database, `store::sqlite::worker_lock`), [`loop_count`] loops, which keep the lock
     /// until the last of them has stopped.
     pub fn spawn(
         self: &Arc<Self>,
@@ -229,7 +247,7 @@ impl Worker {
         };
         self.metrics.worker_active.set(1);
         let mut loops = tokio::task::JoinSet::new();
-        for _ in 0..self.settings.training_threads.max(1) {
+        for _ in 0..loop_count(&self.settings) {
             loops.spawn(Arc::clone(&self).run(shutdown.clone()));
         }
         // A loop ends on shutdown only, unless it panicked: a bug, but while this process holds
@@ -303,6 +321,27 @@ mod tests {
         RetrainTiming {
             debounce_ms,
             max_delay_ms,
+        }
+    }
+
+    #[test]
+    fn a_worker_only_process_runs_a_spare_loop_beside_its_training_threads() {
+        use crate::config::{Role, ServeArgs};
+        for (role, threads, loops) in [
+            (Role::All, 1, 1),
+            (Role::All, 3, 3),
+            (Role::Worker, 1, 2),
+            (Role::Worker, 3, 4),
+        ] {
+            let mut args = ServeArgs::defaults();
+            args.role = role;
+            args.training_threads = threads;
+            let settings = args.worker().unwrap();
+            assert_eq!(
+                loop_count(&settings),
+                loops,
+                "{role:?} with {threads} threads"
+            );
         }
     }
 

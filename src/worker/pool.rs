@@ -12,6 +12,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 
+use prometheus_client::metrics::gauge::Gauge;
 use tokio::sync::oneshot;
 
 /// How much lower than the request threads the training threads run (Linux nice value) in a
@@ -42,12 +43,14 @@ pub struct TrainingPool {
 
 impl TrainingPool {
     /// Starts `threads` threads (at least one) at `nice` below the caller's priority; they
-    /// stop when the pool is dropped.
-    pub fn new(threads: usize, nice: i32) -> std::io::Result<Self> {
+    /// stop when the pool is dropped. `running` counts the jobs running on them, not those
+    /// queued for a free thread.
+    pub fn new(threads: usize, nice: i32, running: Gauge) -> std::io::Result<Self> {
         let (jobs, queue) = mpsc::channel::<Job>();
         let queue = Arc::new(Mutex::new(queue));
         for i in 0..threads.max(1) {
             let queue = Arc::clone(&queue);
+            let running = running.clone();
             std::thread::Builder::new()
                 .name(format!("tactician-train-{i}"))
                 .spawn(move || {
@@ -58,7 +61,12 @@ impl TrainingPool {
                         // The lock is held only while waiting for the next job.
                         let next = queue.lock().unwrap_or_else(|p| p.into_inner()).recv();
                         match next {
-                            Ok(job) => job(),
+                            // A job catches its own panic, so the count always comes down.
+                            Ok(job) => {
+                                running.inc();
+                                job();
+                                running.dec();
+                            }
                             Err(_) => return,
                         }
                     }
@@ -127,13 +135,39 @@ mod tests {
 
     #[tokio::test]
     async fn jobs_return_their_results_and_a_panic_is_reported_not_propagated() {
-        let pool = TrainingPool::new(2, 0).unwrap();
+        let pool = TrainingPool::new(2, 0, Gauge::default()).unwrap();
         assert_eq!(pool.run(|| 6 * 7).await, Ok(42));
         let panicked = pool.run(|| -> u32 { panic!("bad training") }).await;
         assert_eq!(panicked, Err(TrainingFailed::Panicked));
         // The thread that caught the panic still takes jobs.
         let results: Vec<_> = run_in_order(&pool).await;
         assert_eq!(results, vec![Ok(0), Ok(1), Ok(2), Ok(3)]);
+    }
+
+    #[tokio::test]
+    async fn only_jobs_on_a_thread_count_as_running_not_those_queued_for_one() {
+        let running = Gauge::default();
+        let pool = Arc::new(TrainingPool::new(1, 0, running.clone()).unwrap());
+        let (release, hold) = mpsc::channel::<()>();
+        let first = tokio::spawn({
+            let pool = Arc::clone(&pool);
+            async move { pool.run(move || hold.recv().is_ok()).await }
+        });
+        let second = tokio::spawn({
+            let pool = Arc::clone(&pool);
+            async move { pool.run(|| true).await }
+        });
+        // Both are submitted; the one thread runs the first, the second waits in the queue.
+        while running.get() == 0 {
+            tokio::time::sleep(std::time::Duration::from_millis(1)).await;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        assert_eq!(running.get(), 1);
+        assert!(!second.is_finished());
+        release.send(()).unwrap();
+        assert_eq!(first.await.unwrap(), Ok(true));
+        assert_eq!(second.await.unwrap(), Ok(true));
+        assert_eq!(running.get(), 0);
     }
 
     async fn run_in_order(pool: &TrainingPool) -> Vec<Result<i32, TrainingFailed>> {
@@ -147,7 +181,7 @@ mod tests {
     #[cfg(target_os = "linux")]
     #[tokio::test]
     async fn training_threads_run_below_the_caller_priority() {
-        let pool = TrainingPool::new(1, TRAINING_NICE).unwrap();
+        let pool = TrainingPool::new(1, TRAINING_NICE, Gauge::default()).unwrap();
         let mine = rustix::process::getpriority_process(Some(rustix::thread::gettid())).unwrap();
         let theirs = pool
             .run(|| rustix::process::getpriority_process(Some(rustix::thread::gettid())))
@@ -171,9 +205,9 @@ mod tests {
     async fn at_nice_19_training_threads_are_in_the_idle_class() {
         const SCHED_IDLE: u32 = 5;
         assert_ne!(scheduling_policy(), SCHED_IDLE);
-        let lowest = TrainingPool::new(1, TRAINING_NICE).unwrap();
+        let lowest = TrainingPool::new(1, TRAINING_NICE, Gauge::default()).unwrap();
         assert_eq!(lowest.run(scheduling_policy).await, Ok(SCHED_IDLE));
-        let normal = TrainingPool::new(1, 0).unwrap();
+        let normal = TrainingPool::new(1, 0, Gauge::default()).unwrap();
         assert_ne!(normal.run(scheduling_policy).await, Ok(SCHED_IDLE));
     }
 }

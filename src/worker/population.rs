@@ -22,8 +22,10 @@ const MIN_CONTRIBUTORS: usize = 2;
 /// What the worker remembers between population checks.
 #[derive(Debug)]
 pub(super) struct PopulationState {
-    /// Contributors may have changed since the last check.
+    /// Contributors may have changed since the last check began.
     dirty: bool,
+    /// A check is running in one of the worker's loops; the others leave it be.
+    running: bool,
     /// When the last population training started, ms.
     last_run_ms: Option<i64>,
     /// Fingerprint of the inputs of the latest candidate.
@@ -34,6 +36,7 @@ impl Default for PopulationState {
     fn default() -> Self {
         Self {
             dirty: true,
+            running: false,
             last_run_ms: None,
             fingerprint: None,
         }
@@ -79,6 +82,55 @@ fn sample_events(
     out
 }
 
+/// Marks a population check as running, and ends it when dropped. The check takes the dirty
+/// flag when it begins, so a contribution that changes while it runs marks the model dirty
+/// again; a check that stops before its inputs were dealt with (a store error, a failed
+/// training) gives the flag back.
+struct Check<'a> {
+    state: &'a std::sync::Mutex<PopulationState>,
+    dealt_with: bool,
+}
+
+impl<'a> Check<'a> {
+    /// Begins a check at `now` if the model is dirty, no other check runs and `interval` has
+    /// passed since the last training; otherwise what to tell the loop.
+    fn begin(
+        state: &'a std::sync::Mutex<PopulationState>,
+        now: i64,
+        interval: i64,
+    ) -> Result<Self, PopulationCheck> {
+        let mut s = state.lock().unwrap_or_else(|p| p.into_inner());
+        if !s.dirty || s.running {
+            return Err(PopulationCheck::NotDue(None));
+        }
+        if let Some(due) = s.last_run_ms.map(|last| last.saturating_add(interval))
+            && due > now
+        {
+            return Err(PopulationCheck::NotDue(Some(due)));
+        }
+        s.dirty = false;
+        s.running = true;
+        Ok(Self {
+            state,
+            dealt_with: false,
+        })
+    }
+
+    fn state(&self) -> std::sync::MutexGuard<'_, PopulationState> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl Drop for Check<'_> {
+    fn drop(&mut self) {
+        let mut state = self.state();
+        state.running = false;
+        if !self.dealt_with {
+            state.dirty = true;
+        }
+    }
+}
+
 impl Worker {
     /// Notes that a user's contribution may have changed.
     pub(super) fn population_dirty(&self) {
@@ -91,24 +143,14 @@ impl Worker {
     /// Retrains the population model if its inputs changed and the interval has passed.
     pub(super) async fn retrain_population(&self) -> Result<PopulationCheck, StoreError> {
         let now = Timestamp::unix_ms_now();
-        {
-            let state = self.population.lock().unwrap_or_else(|p| p.into_inner());
-            if !state.dirty {
-                return Ok(PopulationCheck::NotDue(None));
-            }
-            if let Some(last) = state.last_run_ms {
-                let due = last.saturating_add(self.settings.population_interval_ms);
-                if due > now {
-                    return Ok(PopulationCheck::NotDue(Some(due)));
-                }
-            }
-        }
+        let mut check =
+            match Check::begin(&self.population, now, self.settings.population_interval_ms) {
+                Ok(check) => check,
+                Err(not_due) => return Ok(not_due),
+            };
         let inputs = self.store.population_inputs().await?;
         let print = fingerprint(&inputs);
-        let known = {
-            let state = self.population.lock().unwrap_or_else(|p| p.into_inner());
-            state.fingerprint.clone()
-        };
+        let known = check.state().fingerprint.clone();
         let known = match known {
             Some(k) => Some(k),
             None => self
@@ -119,14 +161,12 @@ impl Worker {
                 .map(|v| v.fingerprint),
         };
         if inputs.len() < MIN_CONTRIBUTORS || known.as_deref() == Some(&print[..]) {
-            let mut state = self.population.lock().unwrap_or_else(|p| p.into_inner());
-            state.dirty = false;
-            state.fingerprint = known;
+            check.state().fingerprint = known;
+            check.dealt_with = true;
             return Ok(PopulationCheck::NotDue(None));
         }
         let pooled = self.store.pooled_feedback(&inputs).await?;
         let settings = self.settings.clone();
-        self.metrics.trainings_running.inc();
         let trained = self
             .pool
             .run(move || {
@@ -136,11 +176,7 @@ impl Worker {
                 (events.len(), judge_candidate(result, &settings.gate))
             })
             .await;
-        self.metrics.trainings_running.dec();
-        {
-            let mut state = self.population.lock().unwrap_or_else(|p| p.into_inner());
-            state.last_run_ms = Some(now);
-        }
+        check.state().last_run_ms = Some(now);
         let (events, (verdict, reason, candidate)) = match trained {
             Ok(done) => done,
             Err(e) => {
@@ -152,9 +188,8 @@ impl Worker {
         };
         let Some(candidate) = candidate else {
             tracing::warn!(reason, "population model not trained");
-            let mut state = self.population.lock().unwrap_or_else(|p| p.into_inner());
-            state.fingerprint = Some(print);
-            state.dirty = false;
+            check.state().fingerprint = Some(print);
+            check.dealt_with = true;
             return Ok(PopulationCheck::NotDue(None));
         };
         let record = PopulationRecord {
@@ -174,12 +209,53 @@ impl Worker {
             trained_at: Timestamp::now(),
         };
         let version = self.store.record_population(record).await?;
-        {
-            let mut state = self.population.lock().unwrap_or_else(|p| p.into_inner());
-            state.fingerprint = Some(print);
-            state.dirty = false;
-        }
+        check.state().fingerprint = Some(print);
+        check.dealt_with = true;
         tracing::info!(version, verdict = ?verdict, events, "population model retrained");
         Ok(PopulationCheck::Ran(Step::Population { version, verdict }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Mutex;
+
+    use super::*;
+
+    fn not_due(begun: Result<Check<'_>, PopulationCheck>) -> Option<Option<i64>> {
+        match begun {
+            Err(PopulationCheck::NotDue(due)) => Some(due),
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn one_check_at_a_time_and_a_change_while_it_runs_is_kept() {
+        let state = Mutex::new(PopulationState::default());
+        let mut first = Check::begin(&state, 1_000, 500).ok().unwrap();
+        // Another loop finds it running.
+        assert_eq!(not_due(Check::begin(&state, 1_000, 500)), Some(None));
+        first.state().last_run_ms = Some(1_000);
+        // A user's contribution changes while the first check trains.
+        state.lock().unwrap().dirty = true;
+        first.dealt_with = true;
+        drop(first);
+        // Dirty again, so the next check runs once the interval has passed.
+        assert_eq!(not_due(Check::begin(&state, 1_200, 500)), Some(Some(1_500)));
+        let mut next = Check::begin(&state, 1_500, 500).ok().unwrap();
+        next.state().last_run_ms = Some(1_500);
+        next.dealt_with = true;
+        drop(next);
+        // Nothing changed during that one: nothing to do.
+        assert_eq!(not_due(Check::begin(&state, 9_000, 500)), Some(None));
+    }
+
+    #[test]
+    fn a_check_that_stops_early_leaves_the_model_dirty() {
+        let state = Mutex::new(PopulationState::default());
+        // A store error or a failed training: the check is dropped before it dealt with
+        // its inputs.
+        drop(Check::begin(&state, 0, 500).ok().unwrap());
+        assert!(Check::begin(&state, 0, 500).is_ok());
     }
 }

@@ -106,7 +106,6 @@ impl Worker {
         let settings = self.settings.clone();
         let seed = user_seed(settings.seed, &job.user_id);
         let started = std::time::Instant::now();
-        self.metrics.trainings_running.inc();
         let outcome = self
             .pool
             .run(move || {
@@ -120,7 +119,6 @@ impl Worker {
                 (feedback.len(), counts, outcome)
             })
             .await;
-        self.metrics.trainings_running.dec();
         let (events, counts, outcome) = match outcome {
             Ok(done) => done,
             Err(failed) => {
