@@ -4,7 +4,7 @@
 //! atomic: on the decision path both request threads update them for every request, and the
 //! cache line travels between the cores. Here each thread adds to a shard of its own and a
 //! scrape sums the shards: +5 % decisions per second (medians of six rounds against the
-//! previous build, the order alternating; see the README's Performance section).
+//! previous build, the order alternating; see `benches/load/NOTES.md`).
 
 use std::cell::Cell;
 use std::sync::Arc;

@@ -190,7 +190,7 @@ pub struct CommitWindow {
 
 impl CommitWindow {
     /// Measured beside full decision load with a steady 2 000 feedback events/s (`perf.sh
-    /// mixed`) and with closed loops of 1 to 64 clients: see the README's Performance section.
+    /// mixed`) and with closed loops of 1 to 64 clients: see `benches/load/NOTES.md`.
     const SPACING: Duration = Duration::from_millis(2);
     const ENOUGH: usize = 16;
     /// tokio's timers tick in whole milliseconds, so this is 1–2 ms in practice.
