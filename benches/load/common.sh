@@ -41,10 +41,12 @@ start_server() {
 # three" the mean of the two smallest.
 median() { sort -g | awk 'NF { a[++n] = $1 } END { print (n % 2) ? a[(n + 1) / 2] : (a[n / 2] + a[n / 2 + 1]) / 2 }'; }
 
-# busy_jiffies — the machine's CPU time so far, in clock ticks (`getconf CLK_TCK` a second), all
-# CPUs together: user, nice, system and interrupts; idle, I/O wait and time stolen by the
-# hypervisor excluded. cpu_count — how many CPUs that sums over.
-busy_jiffies() { awk '/^cpu / { print $2 + $3 + $4 + $7 + $8 }' /proc/stat; }
+# cpu_times — the machine's CPU time so far as "busy idle stolen", in clock ticks (`getconf
+# CLK_TCK` a second), all CPUs together: busy is user, nice, system and interrupts; idle
+# counts I/O wait; stolen is the hypervisor's. busy_jiffies — the first of them. cpu_count —
+# how many CPUs that sums over.
+cpu_times() { awk '/^cpu / { print $2 + $3 + $4 + $7 + $8, $5 + $6, $9 }' /proc/stat; }
+busy_jiffies() { cpu_times | cut -d' ' -f1; }
 cpu_count() { grep -c '^cpu[0-9]' /proc/stat; }
 
 # with_machine_share NAME COMMAND… — runs COMMAND, then prints how the machine's CPU time went
@@ -54,9 +56,9 @@ cpu_count() { grep -c '^cpu[0-9]' /proc/stat; }
 with_machine_share() {
     local name=$1; shift
     local before after
-    before=$(awk '/^cpu / { print $2 + $3 + $4 + $7 + $8, $5 + $6, $9 }' /proc/stat)
+    before=$(cpu_times)
     "$@"
-    after=$(awk '/^cpu / { print $2 + $3 + $4 + $7 + $8, $5 + $6, $9 }' /proc/stat)
+    after=$(cpu_times)
     awk -v n="$name" -v b="$before" -v a="$after" 'BEGIN {
         split(b, x, " "); split(a, y, " ")
         busy = y[1] - x[1]; idle = y[2] - x[2]; steal = y[3] - x[3]; all = busy + idle + steal
