@@ -15,11 +15,12 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use tactician::domain::action::Action;
 use tactician::domain::context::Context;
 use tactician::domain::ids::UserId;
+use tactician::domain::policy_source::PolicySource;
 use tactician::learn::network::Policy;
 use tactician::serving::cache::PolicyCache;
 use tactician::serving::decide::{Decision, PolicyRef, ScoresBody};
-use tactician::serving::token::{DecisionClaims, TokenKey};
-use tactician::store::types::{PolicySource, ServedPolicy};
+use tactician::serving::decision_id::{DecisionClaims, DecisionKey};
+use tactician::store::models::ServedPolicy;
 
 fn users(n: usize) -> Vec<UserId> {
     (1..=n)
@@ -74,7 +75,7 @@ fn decision_parts(c: &mut Criterion) {
     let ids = users(1_000);
     let policy = Policy::from_slice(&[0.1; Policy::PARAMS]).unwrap();
     let context = Context::new([50.0, 20.0, 90.0]).unwrap();
-    let key = TokenKey::new(&[7; 32]).unwrap();
+    let key = DecisionKey::new(&[7; 32]).unwrap();
     let claims = DecisionClaims {
         issued_ms: 1_765_000_000_000,
         nonce: 5,

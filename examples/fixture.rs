@@ -16,7 +16,7 @@ use tactician::learn::split::split_feedback;
 use tactician::learn::trainer::{Hyperparams, train};
 use tactician::sim::subjects::{PANEL, run_protocol};
 use tactician::store::sqlite::{SqliteSettings, SqliteStore};
-use tactician::store::types::UserImport;
+use tactician::store::users::UserImport;
 use tactician::store::{Change, ChangeSink, Store};
 
 struct Ignore;

@@ -6,66 +6,25 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::net::TcpListener;
-use tokio::sync::Notify;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::auth::Role;
 use crate::auth::registry::{ENV_ADMIN_ID, REFRESH_INTERVAL, TokenRegistry};
 use crate::config::ServeArgs;
+use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
 use crate::http::EdgeSettings;
 use crate::http::auth::TokenRateLimit;
 use crate::http::evaluation::EvaluationCache;
+use crate::http::state::{AppState, HttpSettings, Services};
 use crate::metrics::Metrics;
 use crate::serving::cache::PolicyCache;
 use crate::serving::decide::Decider;
-use crate::serving::token::TokenKey;
+use crate::serving::decision_id::DecisionKey;
 use crate::store::sqlite::{SqliteSettings, SqliteStore};
-use crate::store::types::NewToken;
+use crate::store::tokens::NewToken;
 use crate::store::{ChangeSink, Store};
 use crate::worker::Worker;
-
-/// Everything a handler can reach, passed through axum's `State`. One `Arc`, so the clone
-/// every request and middleware makes is one atomic increment, not one per service.
-#[derive(Clone)]
-pub struct AppState(Arc<Services>);
-
-impl std::ops::Deref for AppState {
-    type Target = Services;
-    fn deref(&self) -> &Services {
-        &self.0
-    }
-}
-
-/// The services behind [`AppState`].
-pub struct Services {
-    /// Durable storage.
-    pub store: Arc<dyn Store>,
-    /// The decision path.
-    pub decider: Arc<Decider>,
-    /// Published models in memory.
-    pub cache: Arc<PolicyCache>,
-    /// Metrics.
-    pub metrics: Arc<Metrics>,
-    /// Wakes the retraining worker when feedback is stored.
-    pub worker_notify: Arc<Notify>,
-    /// Settings the handlers use.
-    pub settings: Arc<HttpSettings>,
-    /// The last evaluation matrix.
-    pub evaluation: Arc<EvaluationCache>,
-    /// Active API tokens.
-    pub tokens: Arc<TokenRegistry>,
-    /// Per-token rate limit, when configured.
-    pub rate_limit: Option<Arc<TokenRateLimit>>,
-}
-
-/// Settings the handlers use.
-#[derive(Debug, Clone)]
-pub struct HttpSettings {
-    /// Lifetime of a decision id, ms.
-    pub decision_ttl_ms: i64,
-}
 
 /// Why the service could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -110,7 +69,7 @@ pub async fn run(
     tracing::info!(sqlite_version = %ready.sqlite_version, database_url = %args.database_url, "database ready");
 
     let secret = store.decision_secret().await?;
-    let key = TokenKey::new(&secret).map_err(AppError::Settings)?;
+    let key = DecisionKey::new(&secret).map_err(AppError::Settings)?;
     let mut seed = [0u8; 8];
     getrandom::fill(&mut seed).map_err(|e| AppError::Settings(format!("no randomness: {e}")))?;
     let decider = Arc::new(Decider::new(
@@ -163,7 +122,7 @@ pub async fn run(
     }
 
     if let Some(p) = store.population_model().await?.active {
-        cache.load_population(crate::store::types::ServedPolicy {
+        cache.load_population(crate::store::models::ServedPolicy {
             version: p.version,
             policy: p.policy,
         });
@@ -184,7 +143,7 @@ pub async fn run(
     if args.role != crate::config::Role::Api {
         worker.spawn(&tracker, &shutdown);
     }
-    let state = AppState(Arc::new(Services {
+    let state = AppState::new(Services {
         store: Arc::clone(&store),
         decider,
         cache,
@@ -196,7 +155,7 @@ pub async fn run(
         evaluation: Arc::new(EvaluationCache::default()),
         tokens,
         rate_limit: TokenRateLimit::new(args.rate_limit_per_second).map(Arc::new),
-    }));
+    });
     let address = listener.local_addr()?;
     let served = if args.role == crate::config::Role::Worker {
         tracing::info!("worker only: not serving HTTP");

@@ -43,7 +43,7 @@ pub enum TokenCommand {
     Create {
         /// The token's role.
         #[arg(long, value_enum)]
-        role: crate::auth::Role,
+        role: crate::domain::role::Role,
         /// The user an hmi token is bound to.
         #[arg(long)]
         user: Option<String>,
@@ -185,6 +185,27 @@ pub async fn healthcheck(args: &HealthcheckArgs) -> Result<(), Box<dyn std::erro
     }
 }
 
+/// Runs `tactician backup`: a consistent online copy of the database at a new path.
+pub async fn backup(args: &BackupArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let target = &args.path;
+    if target.exists() {
+        return Err(format!("backup target {} already exists", target.display()).into());
+    }
+    let path = target
+        .to_str()
+        .ok_or_else(|| format!("backup target {} is not UTF-8", target.display()))?;
+    crate::store::sqlite::backup(&args.db.database_url, path).await?;
+    let size = std::fs::metadata(target)
+        .map_err(|e| format!("reading the backup {}: {e}", target.display()))?
+        .len();
+    println!(
+        "backed up {} to {} ({size} bytes)",
+        args.db.database_url,
+        target.display()
+    );
+    Ok(())
+}
+
 /// Runs a `tactician token` command against the database directly.
 pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Error>> {
     use crate::store::sqlite::{direct_connection, tokens};
@@ -206,7 +227,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
             let record = tokens::create(
                 &mut tx,
-                &crate::store::types::NewToken {
+                &crate::store::tokens::NewToken {
                     id: issued.id.clone(),
                     name: name.clone(),
                     role: *role,

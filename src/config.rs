@@ -8,8 +8,7 @@ use clap::{Args, ValueEnum};
 
 use crate::learn::gate::GateSettings;
 use crate::learn::trainer::{HyperparamError, Hyperparams};
-use crate::store::types::RetrainTiming;
-use crate::worker::WorkerSettings;
+use crate::worker::{RetrainTiming, WorkerSettings};
 
 /// Which parts of the service this process runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

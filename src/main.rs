@@ -102,18 +102,9 @@ fn main() -> std::process::ExitCode {
         Command::Token(command) => {
             runtime().and_then(|rt| rt.block_on(tactician::cli::token(&command)))
         }
-        Command::Backup(args) => runtime().and_then(|rt| {
-            rt.block_on(async {
-                let size =
-                    tactician::store::sqlite::backup(&args.db.database_url, &args.path).await?;
-                println!(
-                    "backed up {} to {} ({size} bytes)",
-                    args.db.database_url,
-                    args.path.display()
-                );
-                Ok(())
-            })
-        }),
+        Command::Backup(args) => {
+            runtime().and_then(|rt| rt.block_on(tactician::cli::backup(&args)))
+        }
         Command::Openapi => {
             print!("{}", tactician::http::openapi_json());
             Ok(())

@@ -11,7 +11,7 @@ use compact_str::CompactString;
 use super::token::{matches, split};
 use super::{Principal, Role};
 use crate::domain::ids::UserId;
-use crate::store::types::TokenRecord;
+use crate::store::tokens::TokenRecord;
 use crate::store::{Store, StoreError};
 
 /// How often the stored token version is checked.

@@ -12,7 +12,7 @@ use governor::{DefaultKeyedRateLimiter, Quota, RateLimiter};
 
 use super::error::problem_response;
 use super::extract::user_segment;
-use crate::app::AppState;
+use super::state::AppState;
 use crate::auth::{Permission, Principal};
 use crate::domain::ids::UserId;
 

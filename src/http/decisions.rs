@@ -8,12 +8,12 @@ use serde_json::Value;
 use super::error::{ApiError, Problem};
 use super::extract::{RawJson, UserPath};
 use super::parse::{self, Errors, Object};
+use super::state::AppState;
 use super::{BATCH_BODY_LIMIT, json};
-use crate::app::AppState;
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
+use crate::domain::policy_source::PolicySource;
 use crate::serving::decide::Decision;
-use crate::store::types::PolicySource;
 
 /// About the size of one decision's JSON; ids of up to 24 characters fit.
 const DECISION_BYTES: usize = 352;

@@ -23,7 +23,7 @@ use tower::{Layer, Service};
 
 use super::auth;
 use super::error::problem_response;
-use crate::app::AppState;
+use super::state::AppState;
 use crate::metrics::RequestSeries;
 
 /// The state of a route's guard ([`Guarded`]): the services, the limits of the HTTP edge,

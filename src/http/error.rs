@@ -97,9 +97,9 @@ impl ApiError {
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
-            StoreError::Unavailable(d) => Self::Unavailable(d),
             StoreError::Closed => Self::Unavailable("the service is shutting down".into()),
-            StoreError::Corrupt(d) => Self::Internal(d),
+            e if e.is_corrupt() => Self::Internal(e.chain()),
+            e => Self::Unavailable(e.chain()),
         }
     }
 }

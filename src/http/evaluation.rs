@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use super::error::{ApiError, Problem};
 use super::extract::QueryParams;
-use crate::app::AppState;
+use super::state::AppState;
 use crate::domain::ids::UserId;
 use crate::learn::Demonstration;
 use crate::learn::evaluation::{cross_matrix, customized_means, test_accuracy};
@@ -116,7 +116,8 @@ pub async fn evaluation(
                 .policy_for(user)
                 .await?
                 .and_then(|(source, p)| {
-                    (source == crate::store::types::PolicySource::Personal).then_some(p.policy)
+                    (source == crate::domain::policy_source::PolicySource::Personal)
+                        .then_some(p.policy)
                 }),
         );
     }

@@ -12,15 +12,15 @@ use sha2::{Digest, Sha256};
 use super::error::{ApiError, Problem};
 use super::extract::{JsonBody, UserPath};
 use super::parse::{self, Errors, Object};
-use crate::app::AppState;
+use super::state::AppState;
 use crate::domain::action::{Action, Reward};
 use crate::domain::context::Context;
 use crate::domain::ids::EventId;
 use crate::domain::timestamp::Timestamp;
-use crate::serving::token::TokenError;
-use crate::store::types::{
-    Appended, NewDemonstration, NewFeedback, StoredDemonstration, StoredFeedback,
-};
+use crate::serving::decision_id::DecisionIdError;
+use crate::store::Appended;
+use crate::store::demonstrations::{NewDemonstration, StoredDemonstration};
+use crate::store::feedback::{NewFeedback, StoredFeedback};
 
 /// Body of a feedback post: a `decision_id`, or a `context` and an `action`.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]
@@ -190,7 +190,7 @@ pub async fn post_feedback(
             Err(e) => errors.push(
                 "/decision_id",
                 match e {
-                    TokenError::Expired => "decision_id has expired".to_string(),
+                    DecisionIdError::Expired => "decision_id has expired".to_string(),
                     other => other.to_string(),
                 },
             ),

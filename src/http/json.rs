@@ -101,8 +101,8 @@ mod tests {
     use super::*;
     use crate::domain::action::Action;
     use crate::domain::ids::UserId;
+    use crate::domain::policy_source::PolicySource;
     use crate::serving::decide::{PolicyRef, ScoresBody};
-    use crate::store::types::PolicySource;
 
     fn float() -> impl Strategy<Value = f64> {
         prop_oneof![

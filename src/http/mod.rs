@@ -18,6 +18,7 @@ pub mod json;
 pub mod models;
 pub mod ops;
 pub mod parse;
+pub mod state;
 pub mod tokens;
 pub mod users;
 
@@ -31,8 +32,8 @@ use axum::routing::{MethodRouter, delete, get, post};
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use utoipa::OpenApi;
 
-use crate::app::AppState;
 use error::problem_response;
+use state::AppState;
 
 /// Body limit of every route but the batch route.
 pub const BODY_LIMIT: usize = 64 * 1024;

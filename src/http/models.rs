@@ -6,14 +6,16 @@ use serde::Serialize;
 
 use super::error::{ApiError, Problem};
 use super::extract::{QueryParams, UserPath};
-use crate::app::AppState;
+use super::state::AppState;
 use crate::domain::ids::UserId;
+use crate::domain::policy_source::PolicySource;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::Verdict;
 use crate::learn::trainer::{CurvePoint, StopReason};
-use crate::store::types::{GateState, PolicySource, PopulationVersion, VersionRow};
+use crate::store::models::{GateState, VersionRow};
+use crate::store::population::PopulationVersion;
 
 /// A user's or the population's model status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]

@@ -7,7 +7,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
 use super::error::{ApiError, Problem};
-use crate::app::AppState;
+use super::state::AppState;
 
 /// The committed OpenAPI document, served as is.
 pub const OPENAPI_JSON: &str = include_str!("../../openapi/openapi.json");

@@ -10,11 +10,11 @@ use serde::{Deserialize, Serialize};
 use super::error::{ApiError, Problem};
 use super::extract::JsonBody;
 use super::parse::{self, Errors, Object};
-use crate::app::AppState;
-use crate::auth::Role;
+use super::state::AppState;
 use crate::auth::registry::check_binding;
+use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
-use crate::store::types::{NewToken, TokenRecord};
+use crate::store::tokens::{NewToken, TokenRecord};
 
 /// Body of a token creation.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]

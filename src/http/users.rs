@@ -5,7 +5,7 @@ use axum::http::StatusCode;
 
 use super::error::{ApiError, Problem};
 use super::extract::UserPath;
-use crate::app::AppState;
+use super::state::AppState;
 
 /// Erases everything stored for the user; idempotent. A training running for the user finds
 /// the user gone when it tries to publish and records nothing.

@@ -16,8 +16,7 @@ use prometheus_client::registry::Registry;
 
 use sharded::{LatencyHistogram, ShardedCounter};
 
-use crate::store::types::PolicySource;
-use crate::worker::Step;
+use crate::domain::policy_source::PolicySource;
 
 // Labels are `&'static str` so that counting a request allocates nothing.
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -176,21 +175,10 @@ impl Metrics {
     }
 
     /// Counts a worker step that did something.
-    pub fn record_step(&self, step: &Step) {
-        let outcome = match step {
-            Step::Retrained { verdict, .. } => match verdict {
-                crate::learn::gate::Verdict::Collecting => "collecting",
-                crate::learn::gate::Verdict::Gated => "gated",
-                crate::learn::gate::Verdict::Passed => "passed",
-            },
-            Step::UserGone(_) => "user_gone",
-            Step::Failed { .. } => "failed",
-            Step::Population { .. } => "population",
-            Step::Idle(_) => return,
-        };
+    pub fn record_retrain(&self, outcome: RetrainOutcome) {
         self.retrains
             .get_or_create(&OutcomeLabels {
-                outcome: outcome.to_string(),
+                outcome: outcome.as_str().to_string(),
             })
             .inc();
     }
@@ -206,5 +194,36 @@ impl Metrics {
         // Writing into a String cannot fail.
         let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);
         out
+    }
+}
+
+/// What a worker step did, in the retrain counter's words.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RetrainOutcome {
+    /// The gate ran and the user is still collecting feedback.
+    Collecting,
+    /// The gate ran and refused the user's feedback or candidate.
+    Gated,
+    /// The gate ran and the candidate was published.
+    Passed,
+    /// The user was erased while the job ran.
+    UserGone,
+    /// Training failed; it will be retried.
+    Failed,
+    /// The population model was retrained.
+    Population,
+}
+
+impl RetrainOutcome {
+    /// The `outcome` label.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Collecting => "collecting",
+            Self::Gated => "gated",
+            Self::Passed => "passed",
+            Self::UserGone => "user_gone",
+            Self::Failed => "failed",
+            Self::Population => "population",
+        }
     }
 }

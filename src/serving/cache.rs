@@ -12,7 +12,7 @@ use std::sync::RwLock;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crate::domain::ids::UserId;
-use crate::store::types::ServedPolicy;
+use crate::store::models::ServedPolicy;
 use crate::store::{Change, ChangeSink};
 
 /// What the cache knows about a user's personal model.

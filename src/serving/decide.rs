@@ -6,13 +6,14 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use serde::Serialize;
 
 use super::cache::{Lookup, PolicyCache};
-use super::token::{DecisionClaims, TokenKey};
+use super::decision_id::{DecisionClaims, DecisionKey};
 use crate::domain::action::Action;
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
+use crate::domain::policy_source::PolicySource;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::network::Scores;
-use crate::store::types::{PolicySource, ServedPolicy};
+use crate::store::models::ServedPolicy;
 use crate::store::{Store, StoreError};
 
 /// Which policy answered.
@@ -57,7 +58,7 @@ pub struct Decision {
 pub struct Decider {
     cache: Arc<PolicyCache>,
     store: Arc<dyn Store>,
-    key: TokenKey,
+    key: DecisionKey,
     nonces: Nonces,
 }
 
@@ -127,7 +128,7 @@ impl Decider {
     pub fn new(
         cache: Arc<PolicyCache>,
         store: Arc<dyn Store>,
-        key: TokenKey,
+        key: DecisionKey,
         nonce_seed: u64,
     ) -> Self {
         Self {
@@ -139,7 +140,7 @@ impl Decider {
     }
 
     /// The key that checks decision ids.
-    pub fn key(&self) -> &TokenKey {
+    pub fn key(&self) -> &DecisionKey {
         &self.key
     }
 

@@ -4,4 +4,4 @@
 
 pub mod cache;
 pub mod decide;
-pub mod token;
+pub mod decision_id;

@@ -20,8 +20,10 @@ mod pool;
 mod population;
 mod retrain;
 mod schedule;
+mod settings;
 
 pub use pool::{TRAINING_NICE, TrainingFailed, TrainingPool};
+pub use settings::{RetrainTiming, WorkerSettings};
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -31,39 +33,11 @@ use tokio::sync::Notify;
 use tokio_util::sync::CancellationToken;
 
 use crate::domain::ids::UserId;
-use crate::learn::gate::{GateSettings, Verdict};
-use crate::learn::trainer::ValidHyperparams;
+use crate::learn::gate::Verdict;
 use crate::metrics::Metrics;
-use crate::store::types::{RetrainTiming, WorkerLock};
+use crate::metrics::RetrainOutcome;
+use crate::store::database::WorkerLock;
 use crate::store::{Store, StoreError};
-
-/// The worker's settings.
-#[derive(Debug, Clone)]
-pub struct WorkerSettings {
-    /// The debounce.
-    pub timing: RetrainTiming,
-    /// Gate thresholds.
-    pub gate: GateSettings,
-    /// Trainer settings.
-    pub hyperparams: ValidHyperparams,
-    /// Share of feedback held out for validation.
-    pub validation_fraction: f64,
-    /// Base seed of every training.
-    pub seed: u64,
-    /// Concurrent trainings.
-    pub training_threads: usize,
-    /// How much lower than the request threads the training threads run: [`TRAINING_NICE`]
-    /// when one process serves requests too, 0 in a worker-only process.
-    pub training_nice: i32,
-    /// Run a loop beyond the training threads ([`loop_count`]): in a worker-only process.
-    pub spare_loop: bool,
-    /// Shortest time between population retrains, ms.
-    pub population_interval_ms: i64,
-    /// Most events in the population model's sample.
-    pub population_max_events: usize,
-    /// Longest sleep when nothing is due, so feedback stored by another process is seen.
-    pub poll_interval: Duration,
-}
 
 /// What one step did.
 #[derive(Debug, Clone, PartialEq)]
@@ -97,6 +71,23 @@ pub enum Step {
     },
     /// Nothing to do; the next mark is due at this time (ms), if any.
     Idle(Option<i64>),
+}
+
+impl Step {
+    /// What the step counts as in the retrain metrics; `None` when it did nothing.
+    fn outcome(&self) -> Option<RetrainOutcome> {
+        Some(match self {
+            Step::Retrained { verdict, .. } => match verdict {
+                Verdict::Collecting => RetrainOutcome::Collecting,
+                Verdict::Gated => RetrainOutcome::Gated,
+                Verdict::Passed => RetrainOutcome::Passed,
+            },
+            Step::UserGone(_) => RetrainOutcome::UserGone,
+            Step::Failed { .. } => RetrainOutcome::Failed,
+            Step::Population { .. } => RetrainOutcome::Population,
+            Step::Idle(_) => return None,
+        })
+    }
 }
 
 /// The worker; shared by its loops.
@@ -178,7 +169,9 @@ impl Worker {
             },
             step => step,
         };
-        self.metrics.record_step(&step);
+        if let Some(outcome) = step.outcome() {
+            self.metrics.record_retrain(outcome);
+        }
         Ok(step)
     }
 
@@ -314,6 +307,7 @@ impl Worker {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::FeedbackLog;
     use crate::store::sqlite::test_support::{event, temp_store};
     use tokio::time::Instant;
 

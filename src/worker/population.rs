@@ -14,7 +14,7 @@ use crate::learn::gate::judge_candidate;
 use crate::learn::split::split_feedback;
 use crate::learn::trainer::train;
 use crate::store::StoreError;
-use crate::store::types::{PopulationInput, PopulationRecord};
+use crate::store::population::{PopulationInput, PopulationRecord};
 
 /// Fewest contributors for a population model.
 const MIN_CONTRIBUTORS: usize = 2;

@@ -12,7 +12,8 @@ use crate::learn::gate::evaluate;
 use crate::learn::split::split_feedback;
 use crate::learn::trainer::train;
 use crate::store::StoreError;
-use crate::store::types::{GateRecord, GateRecorded, RetrainJob};
+use crate::store::feedback::RetrainJob;
+use crate::store::models::{GateRecord, GateRecorded};
 
 /// Longest back-off between retries of a failing user, ms.
 const MAX_BACKOFF_MS: i64 = 300_000;

@@ -12,8 +12,9 @@
 use std::collections::hash_map::Entry;
 use std::collections::{BTreeSet, HashMap};
 
+use super::RetrainTiming;
 use crate::domain::ids::UserId;
-use crate::store::types::{LogRead, RetrainJob, RetrainTiming, UntrainedEvent};
+use crate::store::feedback::{LogRead, RetrainJob, UntrainedEvent};
 
 /// What [`Schedule::claim`] found.
 #[derive(Debug, Clone, PartialEq, Eq)]

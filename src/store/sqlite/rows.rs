@@ -12,10 +12,10 @@ use crate::learn::gate::Verdict;
 use crate::learn::network::Policy;
 use crate::learn::trainer::TrainingReport;
 use crate::store::StoreError;
-use crate::store::types::{GateState, VersionRow};
+use crate::store::models::{GateState, VersionRow};
 
 fn corrupt(what: impl std::fmt::Display) -> StoreError {
-    StoreError::Corrupt(what.to_string())
+    StoreError::corrupt(what)
 }
 
 pub fn context(row: &SqliteRow) -> Result<Context, StoreError> {

@@ -4,12 +4,14 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use sqlx::Row;
+
 use super::{SqliteSettings, SqliteStore};
 use crate::domain::action::{Action, Reward};
 use crate::domain::context::Context;
 use crate::domain::ids::{EventId, UserId};
 use crate::domain::timestamp::Timestamp;
-use crate::store::types::NewFeedback;
+use crate::store::feedback::NewFeedback;
 use crate::store::{Change, ChangeSink};
 
 /// Changes are for the serving cache, which these tests do not have.
@@ -53,4 +55,21 @@ pub async fn store_at(url: &str) -> (SqliteStore, tokio::task::JoinHandle<()>) {
     SqliteStore::open(&settings, Arc::new(Ignore), Arc::new(|_| ()))
         .await
         .unwrap()
+}
+
+/// The steps of `sql`'s query plan (its parameters unbound, so NULL), on one of the
+/// store's connections after `setup`.
+pub async fn query_plan(store: &SqliteStore, setup: &str, sql: &str) -> Vec<String> {
+    let mut conn = store.pool.acquire().await.unwrap();
+    sqlx::raw_sql(sqlx::AssertSqlSafe(setup))
+        .execute(&mut *conn)
+        .await
+        .unwrap();
+    sqlx::query(sqlx::AssertSqlSafe(format!("EXPLAIN QUERY PLAN {sql}")))
+        .fetch_all(&mut *conn)
+        .await
+        .unwrap()
+        .iter()
+        .map(|row| row.get::<String, _>(3))
+        .collect()
 }

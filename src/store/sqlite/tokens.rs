@@ -1,15 +1,20 @@
-//! API token rows. These functions take a connection so that the server's writer and the
-//! `tactician token` commands (another process) share them.
+//! API tokens in SQLite: the `api_tokens` table and the `tokens_version` counter in `meta`.
+//! The functions take a connection so that the server's writer and the `tactician token`
+//! commands (another process) share them.
 
+use async_trait::async_trait;
 use sqlx::sqlite::SqliteRow;
 use sqlx::{Row, SqliteConnection};
 
+use super::SqliteStore;
+use super::group_commit::{Applied, WriteJob};
 use super::rows;
-use crate::auth::Role;
 use crate::domain::ids::UserId;
+use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
-use crate::store::StoreError;
-use crate::store::types::{NewToken, TokenRecord};
+use crate::store::error::During;
+use crate::store::tokens::{NewToken, TokenRecord};
+use crate::store::{StoreError, Tokens};
 
 fn bump_version(
     conn: &mut SqliteConnection,
@@ -25,14 +30,14 @@ fn record(row: &SqliteRow) -> Result<TokenRecord, StoreError> {
         id: row.try_get("id")?,
         name: row.try_get("name")?,
         role: Role::parse(&role)
-            .ok_or_else(|| StoreError::Corrupt(format!("stored role {role:?}")))?,
+            .ok_or_else(|| StoreError::corrupt(format!("stored role {role:?}")))?,
         user_id: user
-            .map(|u| UserId::parse(&u).map_err(|e| StoreError::Corrupt(e.to_string())))
+            .map(|u| UserId::parse(&u).map_err(StoreError::corrupt))
             .transpose()?,
         secret_hash: row.try_get("secret_hash")?,
         created_at: rows::timestamp(row, "created_at")?,
         revoked_at: revoked
-            .map(|t| Timestamp::parse(&t).map_err(StoreError::Corrupt))
+            .map(|t| Timestamp::parse(&t).map_err(StoreError::corrupt))
             .transpose()?,
     })
 }
@@ -122,4 +127,57 @@ pub async fn version(conn: &mut SqliteConnection) -> Result<i64, StoreError> {
         Some(r) => r.try_get(0)?,
         None => 0,
     })
+}
+
+/// Stores a token, see [`create`].
+struct CreateToken(NewToken);
+
+#[async_trait]
+impl WriteJob for CreateToken {
+    type Output = TokenRecord;
+    const OPERATION: &'static str = "storing an API token";
+
+    async fn apply(&self, conn: &mut SqliteConnection) -> Result<Applied<TokenRecord>, StoreError> {
+        Ok((create(conn, &self.0).await?, Vec::new()))
+    }
+}
+
+/// Revokes a token by id, see [`revoke`].
+struct RevokeToken(String);
+
+#[async_trait]
+impl WriteJob for RevokeToken {
+    type Output = bool;
+    const OPERATION: &'static str = "revoking an API token";
+
+    async fn apply(&self, conn: &mut SqliteConnection) -> Result<Applied<bool>, StoreError> {
+        Ok((revoke(conn, &self.0, &Timestamp::now()).await?, Vec::new()))
+    }
+}
+
+#[async_trait]
+impl Tokens for SqliteStore {
+    async fn create_token(&self, token: NewToken) -> Result<TokenRecord, StoreError> {
+        self.write(CreateToken(token)).await
+    }
+
+    async fn revoke_token(&self, id: &str) -> Result<bool, StoreError> {
+        self.write(RevokeToken(id.to_string())).await
+    }
+
+    async fn list_tokens(&self) -> Result<Vec<TokenRecord>, StoreError> {
+        let mut conn = self.pool.acquire().await.during("listing API tokens")?;
+        list(&mut conn).await.during("listing API tokens")
+    }
+
+    async fn tokens_version(&self) -> Result<i64, StoreError> {
+        let mut conn = self
+            .pool
+            .acquire()
+            .await
+            .during("reading the tokens version")?;
+        version(&mut conn)
+            .await
+            .during("reading the tokens version")
+    }
 }

@@ -14,7 +14,7 @@ use std::fs::{OpenOptions, TryLockError};
 use std::path::PathBuf;
 
 use crate::store::StoreError;
-use crate::store::types::WorkerLock;
+use crate::store::database::WorkerLock;
 
 /// The lock file of the database at `database_file` (SQLite's name for it; empty for an
 /// in-memory or temporary database).
@@ -29,8 +29,11 @@ pub fn try_lock(database_file: &str) -> Result<Option<WorkerLock>, StoreError> {
         return Ok(Some(WorkerLock::unshared()));
     }
     let path = lock_path(database_file);
-    let unavailable =
-        |e: std::io::Error| StoreError::Unavailable(format!("worker lock {}: {e}", path.display()));
+    let unavailable = |source: std::io::Error| StoreError::File {
+        operation: "taking the worker lock",
+        path: path.clone(),
+        source,
+    };
     // A lock file made by another user (a server once run as root) may not be writable, and
     // a lock needs none: only creating the file does.
     let file = match OpenOptions::new()

@@ -14,7 +14,7 @@ use sha2::Sha256;
 use crate::domain::action::Action;
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
-use crate::store::types::PolicySource;
+use crate::domain::policy_source::PolicySource;
 
 const FORMAT: u8 = 1;
 const PAYLOAD: usize = 1 + 8 + 8 + 24 + 1 + 8;
@@ -48,7 +48,7 @@ impl DecisionClaims {
 
 /// Why a decision id was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-pub enum TokenError {
+pub enum DecisionIdError {
     /// Not a decision id at all.
     #[error("decision_id is not a decision id issued by this service")]
     Malformed,
@@ -62,11 +62,11 @@ pub enum TokenError {
 
 /// Issues and checks decision ids with the server secret.
 #[derive(Clone)]
-pub struct TokenKey {
+pub struct DecisionKey {
     mac: Hmac<Sha256>,
 }
 
-impl TokenKey {
+impl DecisionKey {
     /// A key from the stored secret.
     pub fn new(secret: &[u8]) -> Result<Self, String> {
         let mac = <Hmac<Sha256> as KeyInit>::new_from_slice(secret)
@@ -123,19 +123,19 @@ impl TokenKey {
         id: &str,
         now_ms: i64,
         ttl_ms: i64,
-    ) -> Result<DecisionClaims, TokenError> {
+    ) -> Result<DecisionClaims, DecisionIdError> {
         let bytes = URL_SAFE_NO_PAD
             .decode(id)
-            .map_err(|_| TokenError::Malformed)?;
+            .map_err(|_| DecisionIdError::Malformed)?;
         if bytes.len() != PAYLOAD + TAG || bytes[0] != FORMAT {
-            return Err(TokenError::Malformed);
+            return Err(DecisionIdError::Malformed);
         }
         let (payload, tag) = bytes.split_at(PAYLOAD);
         let mut mac = self.mac.clone();
         mac.update(payload);
         mac.update(user.as_str().as_bytes());
         mac.verify_truncated_left(tag)
-            .map_err(|_| TokenError::Foreign)?;
+            .map_err(|_| DecisionIdError::Foreign)?;
 
         let word = |at: usize| {
             let mut b = [0u8; 8];
@@ -145,7 +145,7 @@ impl TokenKey {
         let issued_ms = i64::from_be_bytes(word(1));
         let nonce = u64::from_be_bytes(word(9));
         let values = [17, 25, 33].map(|at| f64::from_be_bytes(word(at)));
-        let context = Context::new(values).map_err(|_| TokenError::Malformed)?;
+        let context = Context::new(values).map_err(|_| DecisionIdError::Malformed)?;
         let flags = payload[41];
         let action = if flags & 1 == 0 {
             Action::LaneChange
@@ -156,11 +156,11 @@ impl TokenKey {
             0 => PolicySource::Personal,
             1 => PolicySource::Population,
             2 => PolicySource::Default,
-            _ => return Err(TokenError::Malformed),
+            _ => return Err(DecisionIdError::Malformed),
         };
         let version = i64::from_be_bytes(word(42));
         if now_ms.saturating_sub(issued_ms) >= ttl_ms || issued_ms > now_ms.saturating_add(60_000) {
-            return Err(TokenError::Expired);
+            return Err(DecisionIdError::Expired);
         }
         Ok(DecisionClaims {
             issued_ms,
@@ -192,36 +192,39 @@ mod tests {
 
     #[test]
     fn round_trips_within_its_lifetime_and_fits_the_event_id_alphabet() {
-        let key = TokenKey::new(b"secret").unwrap();
+        let key = DecisionKey::new(b"secret").unwrap();
         let user = UserId::parse("u1").unwrap();
         let id = key.issue(&user, &claims());
         assert!(crate::domain::ids::EventId::parse(&id).is_ok(), "{id}");
         assert_eq!(key.verify(&user, &id, 1_000_500, 10_000), Ok(claims()));
         assert_eq!(
             key.verify(&user, &id, 1_010_000, 10_000),
-            Err(TokenError::Expired)
+            Err(DecisionIdError::Expired)
         );
     }
 
     #[test]
     fn refuses_other_users_other_keys_and_altered_ids() {
-        let key = TokenKey::new(b"secret").unwrap();
+        let key = DecisionKey::new(b"secret").unwrap();
         let user = UserId::parse("u1").unwrap();
         let id = key.issue(&user, &claims());
         let other = UserId::parse("u2").unwrap();
         assert_eq!(
             key.verify(&other, &id, 1_000_000, 10_000),
-            Err(TokenError::Foreign)
+            Err(DecisionIdError::Foreign)
         );
-        let wrong_key = TokenKey::new(b"other").unwrap();
+        let wrong_key = DecisionKey::new(b"other").unwrap();
         assert_eq!(
             wrong_key.verify(&user, &id, 1_000_000, 10_000),
-            Err(TokenError::Foreign)
+            Err(DecisionIdError::Foreign)
         );
         let mut altered = id.clone().into_bytes();
         altered[20] = if altered[20] == b'A' { b'B' } else { b'A' };
         let altered = String::from_utf8(altered).unwrap();
         assert!(key.verify(&user, &altered, 1_000_000, 10_000).is_err());
-        assert_eq!(key.verify(&user, "nope", 0, 10), Err(TokenError::Malformed));
+        assert_eq!(
+            key.verify(&user, "nope", 0, 10),
+            Err(DecisionIdError::Malformed)
+        );
     }
 }

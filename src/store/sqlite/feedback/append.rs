@@ -15,10 +15,11 @@ use std::collections::{HashMap, HashSet};
 
 use sqlx::{Row, SqliteConnection};
 
-use super::rows;
-use super::writes::{CREATE_USERS_SQL, NewUsers};
-use crate::store::StoreError;
-use crate::store::types::{Appended, NewFeedback, StoredFeedback};
+use super::stored_feedback;
+use crate::store::feedback::{NewFeedback, StoredFeedback};
+use crate::store::sqlite::rows;
+use crate::store::sqlite::users::{CREATE_USERS_SQL, NewUsers};
+use crate::store::{Appended, StoreError};
 
 type Key = (String, String);
 
@@ -90,14 +91,15 @@ const ROWS_PER_INSERT: usize = 1000;
 /// Notes the newest feedback seq before the run's INSERTs, in a table of the writer's
 /// connection only (TEMP). `changes()` cannot stand in for it: a row refused by ON CONFLICT
 /// still uses up a seq, so the run's rows are not the newest `changes()` seqs.
-pub(super) const RUN_START_SQL: &str =
+pub(in crate::store::sqlite) const RUN_START_SQL: &str =
     "CREATE TEMP TABLE IF NOT EXISTS run_start (seq INTEGER NOT NULL);
      DELETE FROM temp.run_start;
      INSERT INTO temp.run_start SELECT COALESCE(MAX(seq), 0) FROM main.feedback;";
 
 /// Counts the rows the run added, those above the seq [`RUN_START_SQL`] noted, and returns
 /// that seq too: one result row instead of one per event.
-pub(super) const COUNT_ADDED_SQL: &str = "SELECT (SELECT seq FROM temp.run_start) AS after_seq,
+pub(in crate::store::sqlite) const COUNT_ADDED_SQL: &str =
+    "SELECT (SELECT seq FROM temp.run_start) AS after_seq,
          COUNT(*) AS added FROM main.feedback WHERE seq > (SELECT seq FROM temp.run_start);";
 
 /// How many of a run's events went in, and the seq they all follow.
@@ -113,7 +115,7 @@ async fn write_run(
     commit: bool,
 ) -> Result<Added, StoreError> {
     let Some(first) = run.first() else {
-        return Err(StoreError::Corrupt("an empty feedback run".into()));
+        return Err(StoreError::corrupt("an empty feedback run"));
     };
     let mut seen = HashSet::with_capacity(run.len());
     let users: Vec<&str> = run
@@ -166,8 +168,8 @@ async fn write_run(
     // the COMMIT.
     let rows = q.fetch_all(&mut *conn).await?;
     let Some(row) = rows.last() else {
-        return Err(StoreError::Corrupt(
-            "a feedback run's script returned no count".into(),
+        return Err(StoreError::corrupt(
+            "a feedback run's script returned no count",
         ));
     };
     let count: i64 = row.try_get("added")?;
@@ -232,7 +234,7 @@ impl Known {
             Some(by) => Ok(Appended::Conflict(format!(
                 "the decision was already redeemed by event {by}"
             ))),
-            None => Err(StoreError::Corrupt(format!(
+            None => Err(StoreError::corrupt(format!(
                 "event {} was neither stored nor refused",
                 f.event_id
             ))),
@@ -274,7 +276,7 @@ async fn lookup(
         let kind: String = row.try_get("kind")?;
         if kind == "event" {
             let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
-            let event = super::writes::stored_feedback(&row)?;
+            let event = stored_feedback(&row)?;
             known.events.insert(
                 (event.user_id.clone(), event.event_id.clone()),
                 (fingerprint, event),

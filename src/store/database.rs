@@ -1,0 +1,56 @@
+//! The database itself: whether it is ready, the secret kept in it, and the lock that lets
+//! one retraining worker run on it.
+
+use async_trait::async_trait;
+use serde::Serialize;
+
+use super::StoreError;
+
+/// Operations on the database as a whole.
+#[async_trait]
+pub trait Database: Send + Sync {
+    /// Closes the readers once nothing else will read, and waits until they are closed; the
+    /// writer closes when the store is dropped. After a clean stop the database is then one
+    /// self-contained file (SQLite folds its write-ahead log in at the last close), safe to
+    /// copy or move.
+    async fn close(&self);
+    /// Database reachable and migrated; what it runs on.
+    async fn readiness(&self) -> Result<Readiness, StoreError>;
+    /// The secret that authenticates decision ids, created on first use and kept.
+    async fn decision_secret(&self) -> Result<Vec<u8>, StoreError>;
+    /// Takes the database's worker lock, for as long as the returned guard lives: `None`
+    /// while another holder (another process, or another store on the same file) has it.
+    async fn lock_worker(&self) -> Result<Option<WorkerLock>, StoreError>;
+}
+
+/// What readiness reports.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Readiness {
+    /// The SQLite library version the driver links.
+    pub sqlite_version: String,
+    /// Migrations applied.
+    pub migrations_applied: i64,
+    /// Migrations this build embeds.
+    pub migrations_expected: i64,
+}
+
+/// This process's hold on a database's retraining worker, see [`Database::lock_worker`]:
+/// while it lives no other holder's worker runs on the same database. Dropping it (or the
+/// process ending) releases it.
+#[derive(Debug)]
+pub struct WorkerLock {
+    /// The locked file; `None` for a database no other process can open.
+    _held: Option<std::fs::File>,
+}
+
+impl WorkerLock {
+    /// A lock held on `file`, released when the file is closed.
+    pub fn held(file: std::fs::File) -> Self {
+        Self { _held: Some(file) }
+    }
+
+    /// The lock of a database that only this process can open (in memory).
+    pub fn unshared() -> Self {
+        Self { _held: None }
+    }
+}

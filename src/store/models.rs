@@ -1,0 +1,136 @@
+//! Each user's models: the record of every gate run, the trained versions, and the published
+//! policy the decision path serves.
+
+use async_trait::async_trait;
+
+use super::StoreError;
+use super::feedback::RetrainJob;
+use crate::domain::ids::UserId;
+use crate::domain::timestamp::Timestamp;
+use crate::learn::Demonstration;
+use crate::learn::gate::Verdict;
+use crate::learn::network::Policy;
+use crate::learn::trainer::TrainingReport;
+
+/// Recording gate runs and reading users' models.
+#[async_trait]
+pub trait Models: Send + Sync {
+    /// Records a gate run atomically: the candidate, the verdict, the publication, and the
+    /// seq it covered (`trained_through`), which takes the user's events off the schedule.
+    async fn record_gate(&self, record: GateRecord) -> Result<GateRecorded, StoreError>;
+    /// Everything the model endpoint shows for a user; `None` for an unknown user.
+    async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError>;
+    /// Trained candidates, newest first, with versions below `before`.
+    async fn versions(
+        &self,
+        user: &UserId,
+        before: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<VersionRow>, StoreError>;
+    /// The user's published model, if any.
+    async fn active_policy(&self, user: &UserId) -> Result<Option<ServedPolicy>, StoreError>;
+    /// Published personal models of users after `after`, by user id, at most `limit`: pages
+    /// for warming the serving cache without holding every row at once.
+    async fn active_policies(
+        &self,
+        after: Option<&UserId>,
+        limit: u32,
+    ) -> Result<Vec<(UserId, ServedPolicy)>, StoreError>;
+}
+
+/// A published model as the decision path serves it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServedPolicy {
+    /// Model version.
+    pub version: i64,
+    /// Its parameters.
+    pub policy: Policy,
+}
+
+/// A gate run to record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GateRecord {
+    /// The job it ran for.
+    pub job: RetrainJob,
+    /// Feedback events it saw.
+    pub feedback_events: i64,
+    /// Their consistency ratio.
+    pub consistency_ratio: Option<f64>,
+    /// Whether steps 1–2 passed (the user joins the population pool).
+    pub contributes: bool,
+    /// The verdict.
+    pub verdict: Verdict,
+    /// Reasons per evaluated step.
+    pub reasons: Vec<String>,
+    /// The trained candidate, when step 3 ran.
+    pub candidate: Option<(Policy, TrainingReport)>,
+    /// When the gate ran.
+    pub evaluated_at: Timestamp,
+}
+
+/// What recording a gate run did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GateRecorded {
+    /// The user was erased (or erased and re-created) meanwhile; nothing was written.
+    Gone,
+    /// Recorded; the candidate's version and whether it was published.
+    Recorded {
+        /// The candidate's version, when one was trained.
+        version: Option<i64>,
+        /// Whether it is now live.
+        published: bool,
+    },
+}
+
+/// A trained candidate as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VersionRow {
+    /// Version number (per user, from 1; every trained candidate gets one).
+    pub version: i64,
+    /// When it was trained.
+    pub trained_at: Timestamp,
+    /// Whether it was published.
+    pub published: bool,
+    /// The gate's verdict.
+    pub verdict: Verdict,
+    /// The gate's reasons.
+    pub reasons: Vec<String>,
+    /// Feedback events it was trained from.
+    pub feedback_events: i64,
+    /// Their consistency ratio.
+    pub consistency_ratio: Option<f64>,
+    /// The parameters.
+    pub policy: Policy,
+    /// How it was trained.
+    pub report: TrainingReport,
+}
+
+/// The latest gate verdict of a user.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GateState {
+    /// The verdict.
+    pub verdict: Verdict,
+    /// Its reasons.
+    pub reasons: Vec<String>,
+    /// Consistency ratio at that run.
+    pub consistency_ratio: Option<f64>,
+    /// When it ran.
+    pub evaluated_at: Timestamp,
+}
+
+/// Everything the model endpoint shows about a user.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UserModelRow {
+    /// Stored feedback events.
+    pub feedback_events: i64,
+    /// Stored demonstrations.
+    pub demonstrations: Vec<Demonstration>,
+    /// A retrain mark is waiting.
+    pub pending_retrain: bool,
+    /// The latest gate run, if any.
+    pub gate: Option<GateState>,
+    /// The published version, if any.
+    pub active: Option<VersionRow>,
+    /// The latest candidate, if any.
+    pub latest: Option<VersionRow>,
+}

@@ -1,0 +1,162 @@
+//! The population model in SQLite: `population_versions` (the published one and the newest
+//! 50 candidates are kept), and the contributors' pooled feedback.
+
+use async_trait::async_trait;
+use sqlx::{Row, SqliteConnection};
+
+use super::SqliteStore;
+use super::group_commit::{Applied, WriteJob};
+use super::rows;
+use crate::domain::ids::UserId;
+use crate::learn::Feedback;
+use crate::learn::gate::Verdict;
+use crate::store::error::During;
+use crate::store::models::ServedPolicy;
+use crate::store::population::{
+    PopulationInput, PopulationRecord, PopulationRow, PopulationVersion,
+};
+use crate::store::{Change, PopulationModels, StoreError};
+
+/// Records a population candidate, published when it passed.
+struct RecordPopulation(PopulationRecord);
+
+#[async_trait]
+impl WriteJob for RecordPopulation {
+    type Output = i64;
+    const OPERATION: &'static str = "recording a population model";
+
+    async fn apply(&self, conn: &mut SqliteConnection) -> Result<Applied<i64>, StoreError> {
+        let r = &self.0;
+        let passed = r.verdict == Verdict::Passed;
+        let contributors: Vec<&str> = r.contributors.iter().map(UserId::as_str).collect();
+        let version: i64 = sqlx::query(
+            "INSERT INTO population_versions (version, trained_at, published, verdict, reasons,
+                 contributors, fingerprint, feedback_events, policy, report)
+             VALUES ((SELECT COALESCE(MAX(version), 0) + 1 FROM population_versions),
+                     ?, ?, ?, ?, ?, ?, ?, ?, ?)
+             RETURNING version",
+        )
+        .bind(r.trained_at.to_rfc3339())
+        .bind(i64::from(passed))
+        .bind(rows::verdict_name(r.verdict))
+        .bind(rows::to_json(&r.reasons))
+        .bind(rows::to_json(&contributors))
+        .bind(&r.fingerprint[..])
+        .bind(r.feedback_events)
+        .bind(rows::to_json(&r.policy))
+        .bind(rows::to_json(&r.report))
+        .fetch_one(&mut *conn)
+        .await?
+        .try_get(0)?;
+        // Keep the published version and the newest 50 candidates.
+        sqlx::query(
+            "DELETE FROM population_versions WHERE version <= ? AND version IS NOT
+                 (SELECT MAX(version) FROM population_versions WHERE published = 1)",
+        )
+        .bind(version - super::models::VERSIONS_KEPT)
+        .execute(&mut *conn)
+        .await?;
+        let changes = if passed {
+            vec![Change::PopulationPublished(ServedPolicy {
+                version,
+                policy: r.policy,
+            })]
+        } else {
+            Vec::new()
+        };
+        Ok((version, changes))
+    }
+}
+
+#[async_trait]
+impl PopulationModels for SqliteStore {
+    async fn population_inputs(&self) -> Result<Vec<PopulationInput>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT user_id, trained_through FROM user_state WHERE contributes = 1 ORDER BY user_id",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .during("reading the population model's inputs")?;
+        rows.iter()
+            .map(|r| {
+                Ok(PopulationInput {
+                    user_id: rows::user_id(r, 0)?,
+                    covered_seq: r.try_get(1)?,
+                })
+            })
+            .collect()
+    }
+    async fn pooled_feedback(
+        &self,
+        inputs: &[PopulationInput],
+    ) -> Result<Vec<(String, Feedback)>, StoreError> {
+        let pairs: Vec<(&str, i64)> = inputs
+            .iter()
+            .map(|i| (i.user_id.as_str(), i.covered_seq))
+            .collect();
+        let rows = sqlx::query(
+            "SELECT f.user_id, f.event_id, f.front_gap_m, f.rear_gap_m, f.rear_speed_kph, f.action,
+                    f.reward
+             FROM json_each(?) j
+             JOIN feedback f ON f.user_id = json_extract(j.value, '$[0]')
+                            AND f.seq <= json_extract(j.value, '$[1]')
+             ORDER BY f.seq",
+        )
+        .bind(rows::to_json(&pairs))
+        .fetch_all(&self.pool)
+        .await
+        .during("reading pooled feedback")?;
+        rows.iter()
+            .map(|r| {
+                let user: String = r.try_get("user_id")?;
+                let event: String = r.try_get("event_id")?;
+                Ok((
+                    format!("{user}/{event}"),
+                    Feedback {
+                        context: rows::context(r)?,
+                        action: rows::action(r)?,
+                        reward: rows::reward(r)?,
+                    },
+                ))
+            })
+            .collect()
+    }
+    async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError> {
+        self.write(RecordPopulation(record)).await
+    }
+
+    async fn population_model(&self) -> Result<PopulationRow, StoreError> {
+        let rows = sqlx::query(
+            "SELECT version, trained_at, published, verdict, reasons, contributors, fingerprint,
+                    feedback_events, policy, report
+             FROM population_versions
+             WHERE version = (SELECT MAX(version) FROM population_versions)
+                OR version = (SELECT MAX(version) FROM population_versions WHERE published = 1)
+             ORDER BY version",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .during("reading the population model")?;
+        let mut out = PopulationRow::default();
+        for r in &rows {
+            let verdict: String = r.try_get("verdict")?;
+            let v = PopulationVersion {
+                version: r.try_get("version")?,
+                published: r.try_get::<i64, _>("published")? == 1,
+                contributors: rows::json(r, "contributors")?,
+                fingerprint: r.try_get("fingerprint")?,
+                feedback_events: r.try_get("feedback_events")?,
+                verdict: rows::verdict(&verdict)?,
+                reasons: rows::json(r, "reasons")?,
+                policy: rows::policy(r)?,
+                report: rows::json(r, "report")?,
+                trained_at: rows::timestamp(r, "trained_at")?,
+            };
+            if v.published {
+                out.active = Some(v.clone());
+            }
+            out.latest = Some(v);
+        }
+        Ok(out)
+    }
+}
