@@ -140,7 +140,7 @@ pub async fn run(
         worker_settings,
         Arc::clone(&metrics),
     )?);
-    if args.role != crate::config::Role::Api {
+    if args.role != crate::config::ProcessRole::Api {
         worker.spawn(&tracker, &shutdown);
     }
     let state = AppState::new(Services {
@@ -157,7 +157,7 @@ pub async fn run(
         rate_limit: TokenRateLimit::new(args.rate_limit_per_second).map(Arc::new),
     });
     let address = listener.local_addr()?;
-    let served = if args.role == crate::config::Role::Worker {
+    let served = if args.role == crate::config::ProcessRole::Worker {
         tracing::info!("worker only: not serving HTTP");
         drop(listener);
         // Nothing will use the handlers' state; holding it would keep the store, and so the

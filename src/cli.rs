@@ -117,7 +117,7 @@ pub struct HealthcheckArgs {
 pub enum Format {
     /// A plain-text table beside the paper's figures.
     Table,
-    /// JSON in the shape of SPEC §6.
+    /// JSON in the shape `docs/commands.md` gives.
     Json,
 }
 

@@ -12,7 +12,7 @@ use crate::worker::{RetrainTiming, WorkerSettings};
 
 /// Which parts of the service this process runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Role {
+pub enum ProcessRole {
     /// The API and the retraining worker (the default; SQLite has one writer).
     All,
     /// Only the API.
@@ -44,8 +44,8 @@ pub struct ServeArgs {
     )]
     pub database_url: String,
     /// Which parts to run.
-    #[arg(long, env = "TACTICIAN_ROLE", value_enum, default_value_t = Role::All)]
-    pub role: Role,
+    #[arg(long, env = "TACTICIAN_ROLE", value_enum, default_value_t = ProcessRole::All)]
+    pub role: ProcessRole,
     /// Log format.
     #[arg(long, env = "TACTICIAN_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -212,12 +212,12 @@ impl ServeArgs {
             seed: self.training_seed,
             training_threads: self.training_threads.max(1),
             // Only where training shares the machine's CPUs with request threads.
-            training_nice: if self.role == Role::All {
+            training_nice: if self.role == ProcessRole::All {
                 crate::worker::TRAINING_NICE
             } else {
                 0
             },
-            spare_loop: self.role == Role::Worker,
+            spare_loop: self.role == ProcessRole::Worker,
             population_interval_ms: secs_as_millis(self.population_interval_secs),
             population_max_events: self.population_max_events.max(1),
             poll_interval: Duration::from_secs(1),

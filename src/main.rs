@@ -6,8 +6,9 @@ use tactician::config::{LogFormat, ServeArgs};
 use tokio_util::sync::CancellationToken;
 use tracing_subscriber::EnvFilter;
 
-/// mimalloc instead of the system allocator: glibc's malloc/free took 13 % of the decision
-/// path's CPU under load (`perf`), mostly per-request buffers freed on another thread.
+/// mimalloc instead of the system allocator: under load glibc's malloc/free is a visible share
+/// of the decision path's CPU in a profile, mostly per-request buffers freed on another
+/// thread.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

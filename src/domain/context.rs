@@ -1,4 +1,4 @@
-//! The traffic context of a discretionary lane-change decision (SPEC §1).
+//! The traffic context of a discretionary lane-change decision (`docs/decision-space.md`).
 //!
 //! [`FEATURES`] is the single table of features: their JSON names, units, the paper's level
 //! ranges used for normalisation, the accepted bounds and the quantum used to group contexts

@@ -1,4 +1,4 @@
-//! Reading model state: a user's model and versions, the user list, the population model.
+//! Reading model state: a user's model and versions, the population model.
 
 use axum::Json;
 use axum::extract::State;
@@ -7,7 +7,6 @@ use serde::Serialize;
 use super::error::{ApiError, Problem};
 use super::extract::{QueryParams, UserPath};
 use super::state::AppState;
-use crate::domain::ids::UserId;
 use crate::domain::policy_source::PolicySource;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
@@ -125,32 +124,6 @@ pub struct VersionPage {
     pub next_cursor: Option<String>,
 }
 
-/// One line of the user list.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
-pub struct UserSummary {
-    /// The user.
-    pub user_id: String,
-    /// Model status.
-    pub status: Status,
-    /// The published version.
-    pub active_version: Option<i64>,
-    /// Stored feedback events.
-    pub feedback_events: i64,
-    /// At the latest gate run.
-    pub consistency_ratio: Option<f64>,
-    /// Of the active version.
-    pub accuracy: Accuracy,
-}
-
-/// `GET /v1/users`.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
-pub struct UserPage {
-    /// Sorted by user_id.
-    pub users: Vec<UserSummary>,
-    /// Pass as `cursor` for the next page; null on the last.
-    pub next_cursor: Option<String>,
-}
-
 /// `GET /v1/population/model`.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PopulationModel {
@@ -172,7 +145,7 @@ pub struct PopulationModel {
     pub training: Option<TrainingView>,
 }
 
-fn status_of(active: bool, gate: Option<&GateState>) -> Status {
+pub(super) fn status_of(active: bool, gate: Option<&GateState>) -> Status {
     match (active, gate.map(|g| g.verdict)) {
         (true, _) => Status::Active,
         (false, Some(Verdict::Gated)) => Status::Gated,
@@ -189,7 +162,7 @@ fn gate_view(gate: Option<&GateState>) -> GateView {
     }
 }
 
-fn accuracy_of(v: Option<&VersionRow>, demos: &[Demonstration]) -> Accuracy {
+pub(super) fn accuracy_of(v: Option<&VersionRow>, demos: &[Demonstration]) -> Accuracy {
     Accuracy {
         train: v.map(|v| v.report.train_accuracy),
         validation: v.map(|v| v.report.validation_accuracy),
@@ -317,54 +290,6 @@ pub async fn versions(
         versions,
         next_cursor,
     }))
-}
-
-/// Users sorted by id, with status and accuracy.
-#[utoipa::path(
-    get,
-    path = "/v1/users",
-    tag = "models",
-    params(
-        ("limit" = Option<u32>, Query, description = "Page size, 1 to 500 (default 50)", minimum = 1, maximum = 500),
-        ("cursor" = Option<String>, Query, description = "next_cursor of the previous page", pattern = "^[A-Za-z0-9._:-]{1,128}$"),
-    ),
-    responses(
-        (status = 200, description = "A page of users", body = UserPage),
-        (status = 422, description = "Bad limit or cursor", body = Problem, content_type = "application/problem+json"),
-    )
-)]
-pub async fn users(
-    State(state): State<AppState>,
-    query: QueryParams,
-) -> Result<Json<UserPage>, ApiError> {
-    let limit = query.limit(50, 500)?;
-    let after = match query.get("cursor") {
-        None => None,
-        Some(text) => Some(UserId::parse(text).map_err(|e| ApiError::field("/cursor", e.detail))?),
-    };
-    let rows = state.store.users(after.as_ref(), limit + 1).await?;
-    let more = rows.len() > limit as usize;
-    let page = &rows[..rows.len().min(limit as usize)];
-    let ids: Vec<UserId> = page.iter().map(|r| r.user_id.clone()).collect();
-    let demos = state.store.demonstrations(&ids).await?;
-    let users: Vec<UserSummary> = page
-        .iter()
-        .zip(&demos)
-        .map(|(r, (_, d))| UserSummary {
-            user_id: r.user_id.to_string(),
-            status: status_of(r.active.is_some(), r.gate.as_ref()),
-            active_version: r.active.as_ref().map(|v| v.version),
-            feedback_events: r.feedback_events,
-            consistency_ratio: r.gate.as_ref().and_then(|g| g.consistency_ratio),
-            accuracy: accuracy_of(r.active.as_ref(), d),
-        })
-        .collect();
-    let next_cursor = if more {
-        users.last().map(|u| u.user_id.clone())
-    } else {
-        None
-    };
-    Ok(Json(UserPage { users, next_cursor }))
 }
 
 fn population_accuracy(v: Option<&PopulationVersion>) -> Accuracy {

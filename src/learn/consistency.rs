@@ -1,4 +1,4 @@
-//! The consistency ratio of a user's feedback (SPEC §3).
+//! The consistency ratio of a user's feedback (`docs/gate.md`).
 //!
 //! Trials are grouped by their context's grid cell; every pair of trials in a group is a
 //! comparison, consistent when both imply the same true action. Counting pairs rather than

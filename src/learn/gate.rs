@@ -1,4 +1,4 @@
-//! The consistency gate (SPEC §3): whether a user's candidate model may be published.
+//! The consistency gate (`docs/gate.md`): whether a user's candidate model may be published.
 //!
 //! The steps run in order and the first failure is the verdict; later steps are skipped. In
 //! particular the trainer is only called once the data has passed steps 1 and 2.

@@ -31,7 +31,7 @@ pub struct Feedback {
 }
 
 impl Feedback {
-    /// The action the user wanted (SPEC §2).
+    /// The action the user wanted (`docs/decision-space.md`).
     pub fn implied_action(&self) -> Action {
         self.reward.implied_action(self.action)
     }

@@ -1,4 +1,4 @@
-//! Gradient ascent on J(θ) = ρ + mean over the batch of π_θ(a|x)·r (SPEC §2).
+//! Gradient ascent on J(θ) = ρ + mean over the batch of π_θ(a|x)·r (`docs/learning.md`).
 //!
 //! **ρ, "the regularisation term is 1".** We read ρ as the constant 1: it shifts J and leaves
 //! the gradient unchanged, so training is plain ascent on the batch mean of π(a|x)·r. The other

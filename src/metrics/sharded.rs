@@ -3,8 +3,7 @@
 //! `prometheus_client`'s histogram takes a mutex for every observation, and its counter is one
 //! atomic: on the decision path both request threads update them for every request, and the
 //! cache line travels between the cores. Here each thread adds to a shard of its own and a
-//! scrape sums the shards: +5 % decisions per second (medians of six rounds against the
-//! previous build, the order alternating; see `benches/load/NOTES.md`).
+//! scrape sums the shards: measurably more decisions per second (`benches/load/ab.sh`).
 
 use std::cell::Cell;
 use std::sync::Arc;

@@ -1,4 +1,4 @@
-//! Replays the paper's experiment on simulated subjects over many seeds (SPEC §6).
+//! Replays the paper's experiment on simulated subjects over many seeds (`docs/learning.md`, "Reproducing the paper").
 //!
 //! Each seed runs every subject through the protocol, the consistency gate and the trainer
 //! exactly as the service does, then fills the TABLE III matrix over the subjects that pass.
@@ -86,7 +86,7 @@ pub struct SubjectSummary {
     pub gated_fraction: f64,
 }
 
-/// The reproduction's result, in the JSON shape of SPEC §6.
+/// The reproduction's result, in the JSON shape `docs/commands.md` gives.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
     /// Number of seeds.

@@ -128,9 +128,8 @@ fn after_feedback(
 /// record); with a loop per thread the thread idles through those. A spare loop's job waits
 /// in the pool's queue while the others train, so no more trainings run at once than there
 /// are threads, and one user is still in one job at a time (the schedule's claim). Only a
-/// worker-only process has one: there retraining is the process's job, and the spare loop
-/// raised `perf.sh retrain` by half; beside full decision load it made the 200 users of
-/// `perf.sh mixed` retrain half again as often, and decisions ran ≈ 5 % slower.
+/// worker-only process has one: there retraining is the process's job (`perf.sh retrain`
+/// gains from it); beside decision load the extra retrains would take the decisions' CPU.
 fn loop_count(settings: &WorkerSettings) -> usize {
     settings.training_threads.max(1) + usize::from(settings.spare_loop)
 }
@@ -320,12 +319,12 @@ mod tests {
 
     #[test]
     fn a_worker_only_process_runs_a_spare_loop_beside_its_training_threads() {
-        use crate::config::{Role, ServeArgs};
+        use crate::config::{ProcessRole, ServeArgs};
         for (role, threads, loops) in [
-            (Role::All, 1, 1),
-            (Role::All, 3, 3),
-            (Role::Worker, 1, 2),
-            (Role::Worker, 3, 4),
+            (ProcessRole::All, 1, 1),
+            (ProcessRole::All, 3, 3),
+            (ProcessRole::Worker, 1, 2),
+            (ProcessRole::Worker, 3, 4),
         ] {
             let mut args = ServeArgs::defaults();
             args.role = role;

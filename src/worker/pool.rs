@@ -17,10 +17,10 @@ use tokio::sync::oneshot;
 
 /// How much lower than the request threads the training threads run (Linux nice value) in a
 /// process that serves requests too. A worker-only process keeps the normal priority: there
-/// training competes only with its own database work, and renicing cost it a fifth of its
-/// throughput (`perf.sh retrain`). 19 rather than 10: with a continual retrain beside full
-/// decision load, decisions ran 10–15 % faster (`perf.sh mixed`); on an idle core a thread
-/// at nice 19 still runs flat out.
+/// training competes only with its own database work, and renicing slows it down
+/// (`perf.sh retrain`). 19 rather than 10: beside full decision load a continual retrain
+/// takes less from decisions (`perf.sh mixed`), and on an idle core a thread at nice 19
+/// still runs flat out.
 pub const TRAINING_NICE: i32 = 19;
 
 type Job = Box<dyn FnOnce() + Send>;

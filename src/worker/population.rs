@@ -1,4 +1,4 @@
-//! The population model (SPEC §3): trained on the pooled feedback of the users who pass gate
+//! The population model (`docs/gate.md`, "The population model"): trained on the pooled feedback of the users who pass gate
 //! steps 1–2, when at least two do, on a seeded sample, judged by gate step 3, and retrained
 //! when its contributors or their data change, at most once per interval.
 

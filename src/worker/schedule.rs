@@ -1,4 +1,4 @@
-//! The retrain schedule: which users wait for a retrain and when each falls due (SPEC §5),
+//! The retrain schedule: which users wait for a retrain and when each falls due (`docs/retraining.md`),
 //! kept in memory and fed from the feedback log.
 //!
 //! The durable mark is the stored event itself: a user waits exactly while it has feedback
@@ -253,7 +253,7 @@ mod tests {
         }
     }
 
-    /// SPEC §5's two rules and the retry time: the earliest due user is claimed, whichever
+    /// The two rules of `docs/retraining.md` and the retry time: the earliest due user is claimed, whichever
     /// rule makes it due, and a claimed user is not claimed again until its job is settled.
     #[test]
     fn the_earliest_due_user_is_claimed_by_either_rule_and_retries_wait() {

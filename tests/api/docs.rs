@@ -1,4 +1,4 @@
-//! The README documents every setting the code has.
+//! The settings page (`docs/settings.md`) documents every setting the code has.
 
 use clap::CommandFactory;
 
@@ -9,9 +9,9 @@ struct Serve {
 }
 
 #[test]
-fn the_readme_lists_every_serve_setting_with_its_variable() {
-    let readme =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+fn the_settings_page_lists_every_serve_setting_with_its_variable() {
+    let page =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/settings.md")).unwrap();
     let command = Serve::command();
     let mut missing = Vec::new();
     for arg in command.get_arguments() {
@@ -21,12 +21,12 @@ fn the_readme_lists_every_serve_setting_with_its_variable() {
             .map(|e| e.to_string_lossy().to_string())
             .unwrap_or_default();
         let row = format!("| `--{long}` | `{env}` |");
-        if !readme.contains(&row) {
+        if !page.contains(&row) {
             missing.push(row);
         }
     }
     assert!(
         missing.is_empty(),
-        "README settings table lacks: {missing:?}"
+        "docs/settings.md settings table lacks: {missing:?}"
     );
 }

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use reqwest::StatusCode;
 use serde_json::json;
-use tactician::config::Role;
+use tactician::config::ProcessRole;
 use tactician::sim::subjects::PANEL;
 
 use crate::helpers::{TestApp, ctx_json, eventually, session, spawn_app, start, test_settings};
@@ -24,7 +24,7 @@ async fn events_models_versions_and_pending_retrains_survive_a_restart() {
 
     // An API-only process stores feedback but does not retrain it: the mark stays pending.
     let mut api_only = test_settings(&db_path);
-    api_only.role = Role::Api;
+    api_only.role = ProcessRole::Api;
     let app = start(api_only, db_path.clone()).await;
     for (i, demo) in s.test_set.iter().take(30).enumerate() {
         let body = json!({"event_id": format!("late-{i}"), "reward": 1,
