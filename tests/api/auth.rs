@@ -1,27 +1,16 @@
-//! Access control: every endpoint × every role, hmi binding, revocation, bad headers,
-//! secure defaults, CORS, rate limits and load shedding.
+//! Authentication and roles: every endpoint × every role, hmi binding (however the path
+//! spells the user), bad authorization headers, token revocation by the API and the CLI, the
+//! CLI's token commands, the admin token from the environment, and the secure default of
+//! refusing a non-loopback address without tokens.
 
-use std::io::Write;
 use std::time::{Duration, Instant};
 
 use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, ctx, eventually, spawn_app, spawn_app_with, test_settings};
-
-async fn create_token(app: &TestApp, admin: Option<&str>, body: Value) -> (String, String) {
-    let mut r = app.client.post(app.url("/v1/tokens")).json(&body);
-    if let Some(t) = admin {
-        r = r.bearer_auth(t);
-    }
-    let response = r.send().await.unwrap();
-    assert_eq!(response.status(), StatusCode::CREATED);
-    let v: Value = response.json().await.unwrap();
-    (
-        v["id"].as_str().unwrap().to_string(),
-        v["token"].as_str().unwrap().to_string(),
-    )
-}
+use crate::helpers::{
+    TestApp, create_token, ctx, eventually, spawn_app, spawn_app_with, test_settings,
+};
 
 async fn call(
     app: &TestApp,
@@ -515,162 +504,4 @@ async fn without_tokens_the_server_refuses_a_non_loopback_address_unless_told_ot
     assert_eq!(status, StatusCode::OK);
     shutdown.cancel();
     server.await.unwrap().unwrap();
-}
-
-#[tokio::test]
-async fn cors_answers_only_the_configured_origins() {
-    let app = spawn_app_with(|a| a.cors_allowed_origins = vec!["https://hmi.example".into()]).await;
-    let preflight = |origin: &'static str| {
-        app.client
-            .request(Method::OPTIONS, app.url("/v1/users/u/feedback"))
-            .header("origin", origin)
-            .header("access-control-request-method", "POST")
-            .header(
-                "access-control-request-headers",
-                "authorization,content-type",
-            )
-            .send()
-    };
-    let allowed = preflight("https://hmi.example").await.unwrap();
-    assert_eq!(
-        allowed.headers()["access-control-allow-origin"],
-        "https://hmi.example"
-    );
-    let denied = preflight("https://evil.example").await.unwrap();
-    assert!(
-        denied
-            .headers()
-            .get("access-control-allow-origin")
-            .is_none()
-    );
-    let plain = spawn_app().await;
-    let r = plain
-        .client
-        .get(plain.url("/healthz"))
-        .header("origin", "https://hmi.example")
-        .send()
-        .await
-        .unwrap();
-    assert!(
-        r.headers().get("access-control-allow-origin").is_none(),
-        "no CORS by default"
-    );
-}
-
-#[tokio::test]
-async fn a_token_over_its_rate_limit_gets_429_with_retry_after() {
-    let app = spawn_app_with(|a| a.rate_limit_per_second = 3).await;
-    let (_, admin) = create_token(&app, None, json!({"role": "admin"})).await;
-    let mut limited = None;
-    for _ in 0..20 {
-        let r = app
-            .client
-            .get(app.url("/v1/users"))
-            .bearer_auth(&admin)
-            .send()
-            .await
-            .unwrap();
-        if r.status() == StatusCode::TOO_MANY_REQUESTS {
-            limited = Some(r);
-            break;
-        }
-    }
-    let r = limited.expect("20 requests at once never hit a limit of 3 per second");
-    assert_eq!(r.headers()["retry-after"], "1");
-    assert_eq!(r.headers()["content-type"], "application/problem+json");
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn beyond_the_concurrency_limit_requests_are_shed_at_once_with_503() {
-    let app = spawn_app_with(|a| a.max_concurrent_requests = 1).await;
-    // Hold the only slot with a request whose body never arrives. If a probe races it for
-    // the slot, the stalled request is the one shed; then stall again.
-    let mut stalls = Vec::new();
-    let shed = eventually(Duration::from_secs(10), "a shed request", || {
-        let mut stalled = std::net::TcpStream::connect(app.address).unwrap();
-        write!(stalled, "POST /v1/users/u/feedback HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{{").unwrap();
-        stalls.push(stalled);
-        async {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-            let r = app.client.get(app.url("/v1/users")).send().await.ok()?;
-            (r.status() == StatusCode::SERVICE_UNAVAILABLE).then_some(r)
-        }
-    })
-    .await;
-    assert_eq!(shed.headers()["retry-after"], "1");
-    assert_eq!(shed.headers()["content-type"], "application/problem+json");
-    drop(stalls);
-    let ok = eventually(
-        Duration::from_secs(5),
-        "service after the burst",
-        || async {
-            let r = app.client.get(app.url("/v1/users")).send().await.ok()?;
-            (r.status() == StatusCode::OK).then_some(())
-        },
-    )
-    .await;
-    let () = ok;
-}
-
-#[tokio::test]
-async fn settings_too_large_to_represent_serve_normally_instead_of_failing() {
-    let app = spawn_app_with(|a| {
-        a.request_timeout_secs = u64::MAX;
-        a.decision_ttl_secs = u64::MAX;
-        a.population_interval_secs = u64::MAX;
-    })
-    .await;
-    let decision = app.decide("u1", ctx(50.0, 30.0, 90.0), false).await;
-    let feedback = json!({"reward": 1, "decision_id": decision["decision_id"]});
-    let (status, body) = app.post("/v1/users/u1/feedback", &feedback).await;
-    assert_eq!(
-        status,
-        StatusCode::CREATED,
-        "the decision is still valid: {body}"
-    );
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_request_that_outlasts_the_timeout_is_answered_503_and_counted() {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let app = spawn_app_with(|a| a.request_timeout_secs = 1).await;
-    // A body that never arrives keeps the handler waiting past the timeout.
-    let mut stalled = tokio::net::TcpStream::connect(app.address).await.unwrap();
-    stalled
-        .write_all(b"POST /v1/users/u/feedback HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
-        .await
-        .unwrap();
-    let started = Instant::now();
-    let mut answer = Vec::new();
-    let mut chunk = [0u8; 4096];
-    while !String::from_utf8_lossy(&answer).contains("retry shortly") {
-        let n = tokio::time::timeout(Duration::from_secs(10), stalled.read(&mut chunk))
-            .await
-            .expect("an answer within 10 s")
-            .unwrap();
-        assert!(
-            n > 0,
-            "closed without an answer: {:?}",
-            String::from_utf8_lossy(&answer)
-        );
-        answer.extend_from_slice(&chunk[..n]);
-    }
-    let answer = String::from_utf8_lossy(&answer);
-    assert!(answer.starts_with("HTTP/1.1 503"), "{answer}");
-    assert!(answer.contains("the request took too long"), "{answer}");
-    assert!(
-        started.elapsed() >= Duration::from_millis(900),
-        "{:?}",
-        started.elapsed()
-    );
-    // Nothing was stored, and the metrics saw the 503 under the route's template.
-    let (_, users) = app.get("/v1/users").await;
-    assert_eq!(users["users"].as_array().map(Vec::len), Some(0), "{users}");
-    let (_, metrics) = app.get_text("/metrics").await;
-    assert!(
-        metrics.lines().any(|l| l.starts_with(
-            "tactician_http_request_duration_seconds_count{method=\"POST\",route=\"/v1/users/{user_id}/feedback\",status=\"503\"} 1"
-        )),
-        "{metrics}"
-    );
 }

@@ -280,3 +280,19 @@ impl TestApp {
         (status, r.json().await.unwrap_or(Value::Null))
     }
 }
+
+/// Creates a token through the API and returns its id and secret. `admin` is the bearer
+/// token to create it with, or `None` while the server is still anonymous (no token exists).
+pub async fn create_token(app: &TestApp, admin: Option<&str>, body: Value) -> (String, String) {
+    let mut r = app.client.post(app.url("/v1/tokens")).json(&body);
+    if let Some(t) = admin {
+        r = r.bearer_auth(t);
+    }
+    let response = r.send().await.unwrap();
+    assert_eq!(response.status(), StatusCode::CREATED);
+    let v: Value = response.json().await.unwrap();
+    (
+        v["id"].as_str().unwrap().to_string(),
+        v["token"].as_str().unwrap().to_string(),
+    )
+}
