@@ -15,9 +15,10 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use tactician::learn::hyperparams::Hyperparams;
 use tactician::learn::network::{Policy, Sample};
 use tactician::learn::split::split_feedback;
-use tactician::learn::trainer::{Hyperparams, train};
+use tactician::learn::trainer::train;
 use tactician::sim::subjects::{PANEL, run_protocol};
 
 /// The network's parameters as bare arrays, for the baseline.

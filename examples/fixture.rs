@@ -12,8 +12,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tactician::domain::ids::{EventId, UserId};
 use tactician::domain::timestamp::Timestamp;
+use tactician::learn::hyperparams::Hyperparams;
 use tactician::learn::split::split_feedback;
-use tactician::learn::trainer::{Hyperparams, train};
+use tactician::learn::trainer::train;
 use tactician::sim::subjects::{PANEL, run_protocol};
 use tactician::store::sqlite::{SqliteSettings, SqliteStore};
 use tactician::store::users::UserImport;
@@ -24,7 +25,7 @@ impl ChangeSink for Ignore {
     fn apply(&self, _: &Change) {}
 }
 
-fn user(i: u64, events: usize, hp: &tactician::learn::trainer::ValidHyperparams) -> UserImport {
+fn user(i: u64, events: usize, hp: &tactician::learn::hyperparams::ValidHyperparams) -> UserImport {
     let session = run_protocol(&PANEL[(i % 3) as usize], &mut ChaCha8Rng::seed_from_u64(i));
     let kept = &session.feedback[..events.min(session.feedback.len())];
     let (training, validation) = split_feedback(kept, 0.2);

@@ -4,7 +4,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 pub use crate::config::ServeArgs;
-use crate::learn::trainer::Hyperparams;
+use crate::learn::hyperparams::Hyperparams;
 use crate::sim::reproduce::{Experiment, render_table, run};
 
 /// Tactician: personalised lane-change initiation, learned from each user's yes/no feedback.

@@ -7,7 +7,7 @@ use std::time::Duration;
 use clap::{Args, ValueEnum};
 
 use crate::learn::gate::GateSettings;
-use crate::learn::trainer::{HyperparamError, Hyperparams};
+use crate::learn::hyperparams::{HyperparamError, Hyperparams};
 use crate::worker::{RetrainTiming, WorkerSettings};
 
 /// Which parts of the service this process runs.

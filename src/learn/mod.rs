@@ -1,7 +1,8 @@
 //! The learning core: plain synchronous Rust with no I/O.
 //!
 //! - [`network`]: the paper's policy network, its forward pass and gradient.
-//! - [`trainer`]: gradient ascent on J(θ) with the paper's stop rule.
+//! - [`trainer`]: gradient ascent on J(θ) with the paper's stop rule; [`hyperparams`]: its
+//!   settings, checked once.
 //! - [`split`]: the stable, hash-based validation split.
 //! - [`consistency`]: the consistency ratio of a user's feedback.
 //! - [`gate`]: the consistency gate that decides whether a candidate is published.
@@ -10,6 +11,7 @@
 pub mod consistency;
 pub mod evaluation;
 pub mod gate;
+pub mod hyperparams;
 pub mod network;
 #[cfg(test)]
 mod properties;

@@ -6,7 +6,8 @@ use crate::domain::action::{Action, Reward};
 use crate::domain::context::{Context, FEATURES, paper_grid};
 use crate::learn::Feedback;
 use crate::learn::consistency::consistency;
-use crate::learn::trainer::{Hyperparams, train};
+use crate::learn::hyperparams::Hyperparams;
+use crate::learn::trainer::train;
 
 fn context() -> impl Strategy<Value = Context> {
     (0.0..=1000.0f64, 0.0..=1000.0f64, 0.0..=400.0f64)

@@ -15,9 +15,10 @@ use crate::learn::Demonstration;
 use crate::learn::consistency::consistency;
 use crate::learn::evaluation::{cross_matrix, customized_means};
 use crate::learn::gate::{GateSettings, Verdict, evaluate};
+use crate::learn::hyperparams::ValidHyperparams;
 use crate::learn::network::Policy;
 use crate::learn::split::split_feedback;
-use crate::learn::trainer::{ValidHyperparams, train};
+use crate::learn::trainer::train;
 
 /// What to replay.
 #[derive(Debug, Clone)]

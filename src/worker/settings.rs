@@ -3,7 +3,7 @@
 use std::time::Duration;
 
 use crate::learn::gate::GateSettings;
-use crate::learn::trainer::ValidHyperparams;
+use crate::learn::hyperparams::ValidHyperparams;
 
 /// The worker's settings.
 #[derive(Debug, Clone)]
