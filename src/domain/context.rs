@@ -160,34 +160,75 @@ fn check(feature: &Feature, value: f64) -> Result<(), FeatureError> {
     Ok(())
 }
 
-/// The JSON shape of a context, field names as in [`FEATURES`].
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ContextJson {
-    front_gap_m: f64,
-    rear_gap_m: f64,
-    rear_speed_kph: f64,
-}
-
 impl Serialize for Context {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        let [front_gap_m, rear_gap_m, rear_speed_kph] = self.values;
-        ContextJson {
-            front_gap_m,
-            rear_gap_m,
-            rear_speed_kph,
+        use serde::ser::SerializeStruct;
+        let mut out = serializer.serialize_struct("Context", N_FEATURES)?;
+        for (f, value) in FEATURES.iter().zip(self.values) {
+            out.serialize_field(f.name, &value)?;
         }
-        .serialize(serializer)
+        out.end()
     }
 }
 
+/// A key of a context object: the index of its feature in [`FEATURES`].
+struct FeatureKey(usize);
+
+impl<'de> Deserialize<'de> for FeatureKey {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Key;
+        impl serde::de::Visitor<'_> for Key {
+            type Value = FeatureKey;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a feature name")
+            }
+            fn visit_str<E: serde::de::Error>(self, key: &str) -> Result<FeatureKey, E> {
+                FEATURES
+                    .iter()
+                    .position(|f| f.name == key)
+                    .map(FeatureKey)
+                    .ok_or_else(|| E::unknown_field(key, &FEATURE_NAMES))
+            }
+        }
+        deserializer.deserialize_identifier(Key)
+    }
+}
+
+const FEATURE_NAMES: [&str; N_FEATURES] = [FEATURES[0].name, FEATURES[1].name, FEATURES[2].name];
+
+/// A context is a JSON object with every feature once and nothing else (not an array, which
+/// a derived struct would also take), each value checked as [`Context::new`] checks it.
 impl<'de> Deserialize<'de> for Context {
     fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let raw = ContextJson::deserialize(deserializer)?;
-        Context::new([raw.front_gap_m, raw.rear_gap_m, raw.rear_speed_kph]).map_err(|errors| {
-            let text: Vec<String> = errors.iter().map(ToString::to_string).collect();
-            serde::de::Error::custom(text.join("; "))
-        })
+        struct Object;
+        impl<'de> serde::de::Visitor<'de> for Object {
+            type Value = Context;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a context object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<Context, A::Error> {
+                use serde::de::Error;
+                let mut values = [None; N_FEATURES];
+                while let Some(FeatureKey(i)) = map.next_key()? {
+                    if values[i].is_some() {
+                        return Err(A::Error::duplicate_field(FEATURES[i].name));
+                    }
+                    values[i] = Some(map.next_value::<f64>()?);
+                }
+                let mut complete = [0.0; N_FEATURES];
+                for ((slot, value), f) in complete.iter_mut().zip(values).zip(&FEATURES) {
+                    *slot = value.ok_or_else(|| A::Error::missing_field(f.name))?;
+                }
+                Context::new(complete).map_err(|errors| {
+                    let text: Vec<String> = errors.iter().map(ToString::to_string).collect();
+                    A::Error::custom(text.join("; "))
+                })
+            }
+        }
+        deserializer.deserialize_map(Object)
     }
 }
 

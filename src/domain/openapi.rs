@@ -12,8 +12,19 @@ use super::context::{Context, FEATURES};
 use super::ids::MAX_ID_LEN;
 use super::timestamp::Timestamp;
 
+/// One user or event id, unanchored: what [`super::ids`] accepts.
+macro_rules! id_regex {
+    () => {
+        "[A-Za-z0-9._:-]{1,128}"
+    };
+}
+
+/// One user or event id, unanchored.
+pub const ID_REGEX: &str = id_regex!();
 /// The pattern of user and event ids.
-pub const ID_PATTERN: &str = "^[A-Za-z0-9._:-]{1,128}$";
+pub const ID_PATTERN: &str = concat!("^", id_regex!(), "$");
+/// The pattern of a comma-separated list of 1 to 200 ids.
+pub const ID_LIST_PATTERN: &str = concat!("^", id_regex!(), "(,", id_regex!(), "){0,199}$");
 
 impl PartialSchema for Context {
     fn schema() -> RefOr<Schema> {
@@ -78,6 +89,25 @@ impl PartialSchema for super::ids::UserId {
     }
 }
 impl ToSchema for super::ids::UserId {}
+
+impl PartialSchema for super::ids::EventId {
+    fn schema() -> RefOr<Schema> {
+        RefOr::T(Schema::Object(
+            id_schema("An event id, unique per user.").build(),
+        ))
+    }
+}
+impl ToSchema for super::ids::EventId {}
+
+/// Schema of a comma-separated list of user ids (`?users=` of the evaluation).
+pub fn user_list_schema() -> ObjectBuilder {
+    ObjectBuilder::new()
+        .schema_type(SchemaType::Type(Type::String))
+        .pattern(Some(ID_LIST_PATTERN))
+        .description(Some(
+            "Comma-separated user ids, at most 200; by default the first 200 users with demonstrations",
+        ))
+}
 
 /// Schema of a user or event id string.
 pub fn id_schema(description: &str) -> ObjectBuilder {

@@ -68,13 +68,22 @@ fn parse_users(text: &str) -> Result<Vec<UserId>, ApiError> {
     Ok(users)
 }
 
+/// The evaluation's query, for the document (parsed by [`QueryParams`]).
+#[derive(utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct EvaluationQuery {
+    /// Comma-separated user ids, at most 200; by default the first 200 users with
+    /// demonstrations.
+    #[param(schema_with = crate::domain::openapi::user_list_schema)]
+    pub users: Option<String>,
+}
+
 /// The paper's TABLE III: customized versus non-customized accuracy.
 #[utoipa::path(
     get,
     path = "/v1/evaluation",
     tag = "models",
-    params(("users" = Option<String>, Query, description = "Comma-separated user ids, at most 200; by default the first 200 users with demonstrations",
-        pattern = "^[A-Za-z0-9._:-]{1,128}(,[A-Za-z0-9._:-]{1,128}){0,199}$")),
+    params(EvaluationQuery),
     responses(
         (status = 200, description = "The matrix and means", body = Evaluation),
         (status = 422, description = "Bad users list", body = Problem, content_type = "application/problem+json"),

@@ -9,13 +9,18 @@ use axum::http::StatusCode;
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
-use super::error::{ApiError, Problem};
-use super::extract::{JsonBody, UserPath};
+use serde_json::Value;
+
+use super::body::{self, Body, RequestBody};
+use super::error::{ApiError, FieldError, Problem};
+use super::extract::UserPath;
 use super::parse::{self, Errors, Object};
+use super::responses::{BodyTooLarge, InvalidFields, MalformedJson, NotJson, WritesUnavailable};
 use super::state::AppState;
 use crate::domain::action::{Action, Reward};
 use crate::domain::context::Context;
 use crate::domain::ids::EventId;
+use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::serving::decision_id::DecisionIdError;
 use crate::store::Appended;
@@ -35,52 +40,128 @@ pub enum FeedbackRequest {
 /// Feedback on a decision issued by this service.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
-#[expect(
-    dead_code,
-    reason = "documents the request schema; bodies are parsed by `parse`"
-)]
 pub struct FeedbackByDecision {
-    reward: Reward,
+    /// The user's answer.
+    #[serde(deserialize_with = "body::reward")]
+    pub reward: Reward,
     /// A decision issued to this user, unexpired.
-    decision_id: String,
+    pub decision_id: String,
     /// Unique per user; the decision id when absent.
-    #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9._:-]{1,128}$")]
-    event_id: Option<String>,
+    pub event_id: Option<EventId>,
     /// When the user answered; defaults to the receipt time.
-    occurred_at: Option<Timestamp>,
+    pub occurred_at: Option<Timestamp>,
 }
 
 /// Feedback on an action the car took in a context.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
-#[expect(
-    dead_code,
-    reason = "documents the request schema; bodies are parsed by `parse`"
-)]
 pub struct FeedbackByContext {
-    reward: Reward,
-    context: Context,
-    action: Action,
+    /// The user's answer.
+    #[serde(deserialize_with = "body::reward")]
+    pub reward: Reward,
+    /// The traffic context.
+    pub context: Context,
+    /// What the car did.
+    pub action: Action,
     /// Unique per user; generated when absent.
-    #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9._:-]{1,128}$")]
-    event_id: Option<String>,
+    pub event_id: Option<EventId>,
     /// When the user answered; defaults to the receipt time.
-    occurred_at: Option<Timestamp>,
+    pub occurred_at: Option<Timestamp>,
+}
+
+impl RequestBody for FeedbackRequest {
+    fn parse(bytes: &[u8]) -> Result<Self, serde_json::Error> {
+        body::parse_without_nulls(bytes)
+    }
+
+    fn explain(value: &Value) -> Vec<FieldError> {
+        let mut errors = Errors::default();
+        let fields = [
+            "reward",
+            "event_id",
+            "decision_id",
+            "context",
+            "action",
+            "occurred_at",
+        ];
+        let Some(obj) = Object::new(value, "", &fields, &mut errors) else {
+            return errors.into_vec();
+        };
+        if let Some(v) = obj.required("reward", &mut errors) {
+            parse::reward(v, "/reward", &mut errors);
+        }
+        explain_event_fields(&obj, &mut errors);
+        let decision_id = obj.get("decision_id");
+        if let Some(v) = decision_id {
+            parse::string(v, "/decision_id", "decision_id", &mut errors);
+        }
+        let context = obj.get("context");
+        let action = obj.get("action");
+        if let Some(v) = context {
+            parse::context(v, "/context", &mut errors);
+        }
+        if let Some(v) = action {
+            parse::action(v, "/action", &mut errors);
+        }
+        let both = "give either decision_id, or context and action, not both";
+        match (decision_id.is_some(), context.is_some(), action.is_some()) {
+            (true, c, a) => {
+                if c {
+                    errors.push("/context", both);
+                }
+                if a {
+                    errors.push("/action", both);
+                }
+            }
+            (false, false, false) => errors.push("", "give decision_id, or context and action"),
+            (false, true, false) => errors.push("/action", "action is required with context"),
+            (false, false, true) => errors.push("/context", "context is required with action"),
+            (false, true, true) => {}
+        }
+        errors.into_vec()
+    }
 }
 
 /// Body of a demonstration post.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
-#[expect(
-    dead_code,
-    reason = "documents the request schema; bodies are parsed by `parse`"
-)]
 pub struct DemonstrationRequest {
-    context: Context,
-    action: Action,
-    #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9._:-]{1,128}$")]
-    event_id: Option<String>,
-    occurred_at: Option<Timestamp>,
+    /// The traffic context.
+    pub context: Context,
+    /// The user's own choice in it.
+    pub action: Action,
+    /// Unique per user; generated when absent.
+    pub event_id: Option<EventId>,
+    /// When the user made it; defaults to the receipt time.
+    pub occurred_at: Option<Timestamp>,
+}
+
+impl RequestBody for DemonstrationRequest {
+    fn explain(value: &Value) -> Vec<FieldError> {
+        let mut errors = Errors::default();
+        let fields = ["context", "action", "event_id", "occurred_at"];
+        let Some(obj) = Object::new(value, "", &fields, &mut errors) else {
+            return errors.into_vec();
+        };
+        if let Some(v) = obj.required("context", &mut errors) {
+            parse::context(v, "/context", &mut errors);
+        }
+        if let Some(v) = obj.required("action", &mut errors) {
+            parse::action(v, "/action", &mut errors);
+        }
+        explain_event_fields(&obj, &mut errors);
+        errors.into_vec()
+    }
+}
+
+/// Explains the optional `event_id` and `occurred_at` both bodies share.
+fn explain_event_fields(obj: &Object<'_>, errors: &mut Errors) {
+    if let Some(v) = obj.get("event_id") {
+        parse::event_id(v, "/event_id", errors);
+    }
+    if let Some(v) = obj.get("occurred_at") {
+        parse::timestamp(v, "/occurred_at", "occurred_at", errors);
+    }
 }
 
 /// A fresh, time-ordered event id.
@@ -121,112 +202,68 @@ fn answer<T>(outcome: Appended<T>) -> Result<(StatusCode, Json<T>), ApiError> {
     post,
     path = "/v1/users/{user_id}/feedback",
     tag = "feedback",
-    params(("user_id" = String, Path, description = "The user", pattern = "^[A-Za-z0-9._:-]{1,128}$", min_length = 1, max_length = 128)),
+    params(("user_id" = UserId, Path, description = "The user")),
     request_body = FeedbackRequest,
     responses(
         (status = 201, description = "Stored and durable", body = StoredFeedback),
         (status = 200, description = "Already stored with the same fields", body = StoredFeedback),
-        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 400, response = inline(MalformedJson)),
         (status = 409, description = "event_id or decision already used with other fields", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body too large", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 413, response = inline(BodyTooLarge)),
+        (status = 415, response = inline(NotJson)),
         (status = 422, description = "Invalid fields, or a bad, expired or foreign decision_id", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "The database cannot take writes now", body = Problem, content_type = "application/problem+json"),
+        (status = 503, response = inline(WritesUnavailable)),
     )
 )]
 pub async fn post_feedback(
     State(state): State<AppState>,
     UserPath(user): UserPath,
-    JsonBody(body): JsonBody,
+    Body(body): Body<FeedbackRequest>,
 ) -> Result<(StatusCode, Json<StoredFeedback>), ApiError> {
-    let mut errors = Errors::default();
-    let fields = [
-        "reward",
-        "event_id",
-        "decision_id",
-        "context",
-        "action",
-        "occurred_at",
-    ];
-    let Some(obj) = Object::new(&body, "", &fields, &mut errors) else {
-        return errors.finish(None);
-    };
-    let reward = obj
-        .required("reward", &mut errors)
-        .and_then(|v| parse::reward(v, "/reward", &mut errors));
-    let event_id = obj
-        .get("event_id")
-        .and_then(|v| parse::event_id(v, "/event_id", &mut errors));
-    let decision_id = obj
-        .get("decision_id")
-        .and_then(|v| parse::string(v, "/decision_id", "decision_id", &mut errors));
-    let occurred_at = obj
-        .get("occurred_at")
-        .and_then(|v| parse::timestamp(v, "/occurred_at", "occurred_at", &mut errors));
-    let context_value = obj.get("context");
-    let action_value = obj.get("action");
-
     let now = Timestamp::now();
-    let mut from_decision = None;
-    if let Some(id) = decision_id {
-        if context_value.is_some() {
-            errors.push(
-                "/context",
-                "give either decision_id, or context and action, not both",
-            );
+    let (reward, event_id, occurred_at) = match &body {
+        FeedbackRequest::ByDecision(b) => (b.reward, b.event_id.clone(), b.occurred_at),
+        FeedbackRequest::ByContext(b) => (b.reward, b.event_id.clone(), b.occurred_at),
+    };
+    let (decision_id, given, context, action, propensity, source, version) = match &body {
+        FeedbackRequest::ByDecision(b) => {
+            let claims = state
+                .decider
+                .key()
+                .verify(
+                    &user,
+                    &b.decision_id,
+                    now.unix_ms(),
+                    state.settings.decision_ttl_ms,
+                )
+                .map_err(|e| {
+                    ApiError::field(
+                        "/decision_id",
+                        match e {
+                            DecisionIdError::Expired => "decision_id has expired".to_string(),
+                            other => other.to_string(),
+                        },
+                    )
+                })?;
+            (
+                Some(b.decision_id.as_str()),
+                None,
+                claims.context,
+                claims.action,
+                claims.propensity(),
+                Some(claims.source),
+                claims.model_version,
+            )
         }
-        if action_value.is_some() {
-            errors.push(
-                "/action",
-                "give either decision_id, or context and action, not both",
-            );
-        }
-        match state
-            .decider
-            .key()
-            .verify(&user, id, now.unix_ms(), state.settings.decision_ttl_ms)
-        {
-            Ok(claims) => from_decision = Some(claims),
-            Err(e) => errors.push(
-                "/decision_id",
-                match e {
-                    DecisionIdError::Expired => "decision_id has expired".to_string(),
-                    other => other.to_string(),
-                },
-            ),
-        }
-    } else if context_value.is_none() && action_value.is_none() {
-        errors.push("", "give decision_id, or context and action");
-    }
-    let given_context = context_value.and_then(|v| parse::context(v, "/context", &mut errors));
-    let given_action = action_value.and_then(|v| parse::action(v, "/action", &mut errors));
-    if decision_id.is_none() {
-        if context_value.is_some() && action_value.is_none() {
-            errors.push("/action", "action is required with context");
-        }
-        if action_value.is_some() && context_value.is_none() {
-            errors.push("/context", "context is required with action");
-        }
-    }
-    let reward = errors.finish(reward)?;
-
-    let (context, action, propensity, source, version) = match from_decision {
-        Some(c) => (
-            c.context,
-            c.action,
-            c.propensity(),
-            Some(c.source),
-            c.model_version,
+        FeedbackRequest::ByContext(b) => (
+            None,
+            Some((b.context, b.action)),
+            b.context,
+            b.action,
+            1.0,
+            None,
+            None,
         ),
-        None => match (given_context, given_action) {
-            (Some(c), Some(a)) => (c, a, 1.0, None, None),
-            _ => {
-                return Err(ApiError::field(
-                    "",
-                    "give decision_id, or context and action",
-                ));
-            }
-        },
     };
     let event_id = match (event_id, decision_id) {
         (Some(e), _) => e,
@@ -238,8 +275,8 @@ pub async fn post_feedback(
     let fingerprint = fingerprint(&[
         Some(reward.as_i64().to_string()),
         decision_id.map(str::to_string),
-        given_context.as_ref().map(context_text),
-        given_action.map(|a| a.as_str().to_string()),
+        given.as_ref().map(|(c, _)| context_text(c)),
+        given.map(|(_, a)| a.as_str().to_string()),
         occurred_at.map(|t| t.to_rfc3339()),
     ]);
     let outcome = state
@@ -270,42 +307,30 @@ pub async fn post_feedback(
     post,
     path = "/v1/users/{user_id}/demonstrations",
     tag = "feedback",
-    params(("user_id" = String, Path, description = "The user", pattern = "^[A-Za-z0-9._:-]{1,128}$", min_length = 1, max_length = 128)),
+    params(("user_id" = UserId, Path, description = "The user")),
     request_body = DemonstrationRequest,
     responses(
         (status = 201, description = "Stored and durable", body = StoredDemonstration),
         (status = 200, description = "Already stored with the same fields", body = StoredDemonstration),
-        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 400, response = inline(MalformedJson)),
         (status = 409, description = "event_id already used with other fields", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body too large", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid fields", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "The database cannot take writes now", body = Problem, content_type = "application/problem+json"),
+        (status = 413, response = inline(BodyTooLarge)),
+        (status = 415, response = inline(NotJson)),
+        (status = 422, response = inline(InvalidFields)),
+        (status = 503, response = inline(WritesUnavailable)),
     )
 )]
 pub async fn post_demonstration(
     State(state): State<AppState>,
     UserPath(user): UserPath,
-    JsonBody(body): JsonBody,
+    Body(body): Body<DemonstrationRequest>,
 ) -> Result<(StatusCode, Json<StoredDemonstration>), ApiError> {
-    let mut errors = Errors::default();
-    let fields = ["context", "action", "event_id", "occurred_at"];
-    let Some(obj) = Object::new(&body, "", &fields, &mut errors) else {
-        return errors.finish(None);
-    };
-    let context = obj
-        .required("context", &mut errors)
-        .and_then(|v| parse::context(v, "/context", &mut errors));
-    let action = obj
-        .required("action", &mut errors)
-        .and_then(|v| parse::action(v, "/action", &mut errors));
-    let event_id = obj
-        .get("event_id")
-        .and_then(|v| parse::event_id(v, "/event_id", &mut errors));
-    let occurred_at = obj
-        .get("occurred_at")
-        .and_then(|v| parse::timestamp(v, "/occurred_at", "occurred_at", &mut errors));
-    let (context, action) = errors.finish(context.zip(action))?;
+    let DemonstrationRequest {
+        context,
+        action,
+        event_id,
+        occurred_at,
+    } = body;
     let now = Timestamp::now();
     let fingerprint = fingerprint(&[
         Some(context_text(&context)),

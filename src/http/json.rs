@@ -119,7 +119,7 @@ mod tests {
         (
             // Issued ids, and any text at all for the fallback.
             prop_oneof!["[A-Za-z0-9_-]{88}", any::<String>()],
-            "[A-Za-z0-9._:-]{1,128}",
+            crate::domain::openapi::ID_REGEX,
             any::<bool>(),
             proptest::option::of((float(), float())),
             float(),

@@ -8,6 +8,7 @@
 //! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`ops`]: handlers.
 
 pub mod auth;
+pub mod body;
 pub mod decisions;
 pub mod edge;
 pub mod error;
@@ -18,6 +19,7 @@ pub mod json;
 pub mod models;
 pub mod ops;
 pub mod parse;
+pub mod responses;
 pub mod state;
 pub mod tokens;
 pub mod users;

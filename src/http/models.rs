@@ -6,7 +6,9 @@ use serde::Serialize;
 
 use super::error::{ApiError, Problem};
 use super::extract::{QueryParams, UserPath};
+use super::responses::{BadUserId, UserNotFound};
 use super::state::AppState;
+use crate::domain::ids::UserId;
 use crate::domain::policy_source::PolicySource;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
@@ -183,11 +185,11 @@ fn training_view(report: &crate::learn::trainer::TrainingReport) -> TrainingView
     get,
     path = "/v1/users/{user_id}/model",
     tag = "models",
-    params(("user_id" = String, Path, description = "The user", pattern = "^[A-Za-z0-9._:-]{1,128}$", min_length = 1, max_length = 128)),
+    params(("user_id" = UserId, Path, description = "The user")),
     responses(
         (status = 200, description = "The model state", body = UserModel),
-        (status = 404, description = "Nothing stored for this user", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Bad user_id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, response = inline(UserNotFound)),
+        (status = 422, response = inline(BadUserId)),
     )
 )]
 pub async fn user_model(
@@ -229,13 +231,13 @@ pub async fn user_model(
     path = "/v1/users/{user_id}/model/versions",
     tag = "models",
     params(
-        ("user_id" = String, Path, description = "The user", pattern = "^[A-Za-z0-9._:-]{1,128}$", min_length = 1, max_length = 128),
+        ("user_id" = UserId, Path, description = "The user"),
         ("limit" = Option<u32>, Query, description = "Page size, 1 to 50 (default 20)", minimum = 1, maximum = 50),
         ("cursor" = Option<String>, Query, description = "next_cursor of the previous page", pattern = "^[0-9]{1,18}$"),
     ),
     responses(
         (status = 200, description = "A page of versions", body = VersionPage),
-        (status = 404, description = "Nothing stored for this user", body = Problem, content_type = "application/problem+json"),
+        (status = 404, response = inline(UserNotFound)),
         (status = 422, description = "Bad user_id, limit or cursor", body = Problem, content_type = "application/problem+json"),
     )
 )]

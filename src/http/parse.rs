@@ -26,6 +26,11 @@ impl Errors {
         self.0.push(FieldError::new(pointer, detail));
     }
 
+    /// The bad fields recorded.
+    pub fn into_vec(self) -> Vec<FieldError> {
+        self.0
+    }
+
     /// `Ok(value)` when nothing was recorded.
     pub fn finish<T>(self, value: Option<T>) -> Result<T, ApiError> {
         match value {

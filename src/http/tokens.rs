@@ -7,11 +7,15 @@ use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
 
-use super::error::{ApiError, Problem};
-use super::extract::JsonBody;
+use serde_json::Value;
+
+use super::body::{Body, RequestBody};
+use super::error::{ApiError, FieldError, Problem};
 use super::parse::{self, Errors, Object};
+use super::responses::{InvalidFields, MalformedJson, NotJson};
 use super::state::AppState;
 use crate::auth::registry::check_binding;
+use crate::domain::ids::UserId;
 use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
 use crate::store::tokens::{NewToken, TokenRecord};
@@ -19,18 +23,69 @@ use crate::store::tokens::{NewToken, TokenRecord};
 /// Body of a token creation.
 #[derive(Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
-#[expect(
-    dead_code,
-    reason = "documents the request schema; bodies are parsed by `parse`"
-)]
 pub struct TokenRequest {
-    role: Role,
+    /// What the token may call.
+    pub role: Role,
     /// Required for `hmi`, refused otherwise.
-    #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9._:-]{1,128}$")]
-    user_id: Option<String>,
-    /// A label for people, at most 200 characters.
-    #[schema(max_length = 200)]
-    name: Option<String>,
+    pub user_id: Option<UserId>,
+    /// A label for people.
+    pub name: Option<TokenName>,
+}
+
+/// A label for people: at most 200 characters.
+#[derive(Debug, Clone, PartialEq, Eq, utoipa::ToSchema)]
+#[schema(value_type = String, max_length = 200)]
+pub struct TokenName(String);
+
+impl TokenName {
+    /// The longest label, in characters.
+    pub const MAX_CHARS: usize = 200;
+
+    /// Checks the length.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        if text.chars().count() > Self::MAX_CHARS {
+            return Err(format!(
+                "name must be at most {} characters",
+                Self::MAX_CHARS
+            ));
+        }
+        Ok(Self(text.to_string()))
+    }
+}
+
+impl<'de> Deserialize<'de> for TokenName {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        TokenName::parse(&text).map_err(serde::de::Error::custom)
+    }
+}
+
+impl RequestBody for TokenRequest {
+    fn explain(value: &Value) -> Vec<FieldError> {
+        let mut errors = Errors::default();
+        let Some(obj) = Object::new(value, "", &["role", "user_id", "name"], &mut errors) else {
+            return errors.into_vec();
+        };
+        if let Some(v) = obj.required("role", &mut errors)
+            && let Some(text) = parse::string(v, "/role", "role", &mut errors)
+            && Role::parse(text).is_none()
+        {
+            errors.push(
+                "/role",
+                format!("role must be fleet, hmi, dashboard or admin, got {text:?}"),
+            );
+        }
+        if let Some(v) = obj.get("user_id") {
+            parse::user_id(v, "/user_id", &mut errors);
+        }
+        if let Some(v) = obj.get("name")
+            && let Some(text) = parse::string(v, "/name", "name", &mut errors)
+            && let Err(e) = TokenName::parse(text)
+        {
+            errors.push("/name", e);
+        }
+        errors.into_vec()
+    }
 }
 
 /// A created token, with its secret.
@@ -54,46 +109,26 @@ pub struct TokenList {
 #[utoipa::path(post, path = "/v1/tokens", tag = "tokens", request_body = TokenRequest,
     responses(
         (status = 201, description = "Created; the secret is shown once", body = CreatedToken),
-        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid fields", body = Problem, content_type = "application/problem+json"),
+        (status = 400, response = inline(MalformedJson)),
+        (status = 415, response = inline(NotJson)),
+        (status = 422, response = inline(InvalidFields)),
     ))]
 pub async fn create(
     State(state): State<AppState>,
-    JsonBody(body): JsonBody,
+    Body(body): Body<TokenRequest>,
 ) -> Result<(StatusCode, Json<CreatedToken>), ApiError> {
-    let mut errors = Errors::default();
-    let Some(obj) = Object::new(&body, "", &["role", "user_id", "name"], &mut errors) else {
-        return errors.finish(None);
-    };
-    let role = obj.required("role", &mut errors).and_then(|v| {
-        let text = parse::string(v, "/role", "role", &mut errors)?;
-        let role = Role::parse(text);
-        if role.is_none() {
-            errors.push(
-                "/role",
-                format!("role must be fleet, hmi, dashboard or admin, got {text:?}"),
-            );
-        }
-        role
-    });
-    let user = obj
-        .get("user_id")
-        .and_then(|v| parse::user_id(v, "/user_id", &mut errors));
-    let name = obj
-        .get("name")
-        .and_then(|v| parse::string(v, "/name", "name", &mut errors));
-    if name.is_some_and(|n| n.chars().count() > 200) {
-        errors.push("/name", "name must be at most 200 characters");
-    }
-    let role = errors.finish(role)?;
+    let TokenRequest {
+        role,
+        user_id: user,
+        name,
+    } = body;
     check_binding(role, user.as_ref()).map_err(|e| ApiError::field("/user_id", e))?;
     let issued = crate::auth::token::generate().map_err(ApiError::Internal)?;
     let record = state
         .store
         .create_token(NewToken {
             id: issued.id.clone(),
-            name: name.unwrap_or("").to_string(),
+            name: name.map_or_else(String::new, |n| n.0),
             role,
             user_id: user,
             secret_hash: issued.hash,

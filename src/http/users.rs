@@ -8,6 +8,7 @@ use serde::Serialize;
 use super::error::{ApiError, Problem};
 use super::extract::{QueryParams, UserPath};
 use super::models::{Accuracy, Status, accuracy_of, status_of};
+use super::responses::{BadUserId, WritesUnavailable};
 use super::state::AppState;
 use crate::domain::ids::UserId;
 
@@ -45,7 +46,7 @@ pub struct UserPage {
     tag = "models",
     params(
         ("limit" = Option<u32>, Query, description = "Page size, 1 to 500 (default 50)", minimum = 1, maximum = 500),
-        ("cursor" = Option<String>, Query, description = "next_cursor of the previous page", pattern = "^[A-Za-z0-9._:-]{1,128}$"),
+        ("cursor" = Option<UserId>, Query, description = "next_cursor of the previous page"),
     ),
     responses(
         (status = 200, description = "A page of users", body = UserPage),
@@ -92,11 +93,11 @@ pub async fn list(
     delete,
     path = "/v1/users/{user_id}",
     tag = "users",
-    params(("user_id" = String, Path, description = "The user", pattern = "^[A-Za-z0-9._:-]{1,128}$", min_length = 1, max_length = 128)),
+    params(("user_id" = UserId, Path, description = "The user")),
     responses(
         (status = 204, description = "Nothing is stored for the user any more"),
-        (status = 422, description = "Bad user_id", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "The database cannot take writes now", body = Problem, content_type = "application/problem+json"),
+        (status = 422, response = inline(BadUserId)),
+        (status = 503, response = inline(WritesUnavailable)),
     )
 )]
 pub async fn erase(
