@@ -9,9 +9,8 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::auth::registry::{ENV_ADMIN_ID, REFRESH_INTERVAL, TokenRegistry};
+use crate::auth::registry::{REFRESH_INTERVAL, TokenRegistry};
 use crate::config::ServeArgs;
-use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
 use crate::http::EdgeSettings;
 use crate::http::auth::TokenRateLimit;
@@ -22,7 +21,6 @@ use crate::serving::cache::PolicyCache;
 use crate::serving::decide::Decider;
 use crate::serving::decision_id::DecisionKey;
 use crate::store::sqlite::{SqliteSettings, SqliteStore};
-use crate::store::tokens::NewToken;
 use crate::store::{ChangeSink, Store};
 use crate::worker::Worker;
 
@@ -47,9 +45,9 @@ pub async fn run(
     listener: TcpListener,
     shutdown: CancellationToken,
 ) -> Result<(), AppError> {
-    let worker_settings = args
-        .worker()
-        .map_err(|e| AppError::Settings(e.to_string()))?;
+    // Every setting is checked before the database is touched: a refused start leaves
+    // nothing behind.
+    let worker_settings = args.check().map_err(AppError::Settings)?;
     let metrics = Arc::new(Metrics::default());
     let cache = Arc::new(PolicyCache::default());
     let batch_metrics = Arc::clone(&metrics);
@@ -82,23 +80,7 @@ pub async fn run(
     let tokens = Arc::new(TokenRegistry::new(
         args.listen.ip().is_loopback() || args.allow_anonymous,
     ));
-    if let Some(secret) = &args.admin_token {
-        if secret.chars().count() < 16 {
-            return Err(AppError::Settings(
-                "TACTICIAN_ADMIN_TOKEN must be at least 16 characters".into(),
-            ));
-        }
-        store
-            .create_token(NewToken {
-                id: ENV_ADMIN_ID.to_string(),
-                name: "TACTICIAN_ADMIN_TOKEN".to_string(),
-                role: Role::Admin,
-                user_id: None,
-                secret_hash: crate::auth::token::hash(secret),
-                created_at: Timestamp::now(),
-            })
-            .await?;
-    }
+    crate::auth::env_token::reconcile(store.as_ref(), args.admin_token.as_deref()).await?;
     tokens.refresh(store.as_ref()).await?;
     if tokens.is_open() {
         if args.listen.ip().is_loopback() {
@@ -129,6 +111,11 @@ pub async fn run(
     }
     let tracker = TaskTracker::new();
     tracker.spawn(warm(Arc::clone(&store), Arc::clone(&cache)));
+    tracker.spawn(forget_erasures(
+        Arc::clone(&store),
+        crate::config::secs_as_millis(args.decision_ttl_secs),
+        shutdown.clone(),
+    ));
     tracker.spawn(refresh_tokens(
         Arc::clone(&store),
         Arc::clone(&tokens),
@@ -188,6 +175,21 @@ pub async fn run(
     let _ = writer_task.await;
     tracing::info!("stopped");
     served.map_err(AppError::from)
+}
+
+/// Deletes, once a minute until shutdown, the erasures older than the decision lifetime: no
+/// decision id they could refuse is still valid.
+async fn forget_erasures(store: Arc<dyn Store>, ttl_ms: i64, shutdown: CancellationToken) {
+    loop {
+        let before = Timestamp::unix_ms_now().saturating_sub(ttl_ms);
+        if let Err(e) = store.forget_erasures(before).await {
+            tracing::warn!(error = %e.chain(), "could not forget old erasures");
+        }
+        tokio::select! {
+            () = shutdown.cancelled() => return,
+            () = tokio::time::sleep(Duration::from_secs(60)) => {}
+        }
+    }
 }
 
 /// Re-reads the tokens whenever any process changes them, until shutdown.

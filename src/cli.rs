@@ -47,9 +47,9 @@ pub enum TokenCommand {
         /// The user an hmi token is bound to.
         #[arg(long)]
         user: Option<String>,
-        /// A label for people.
-        #[arg(long, default_value = "")]
-        name: String,
+        /// A label for people (at most 200 characters, no control characters).
+        #[arg(long, default_value = "", value_parser = crate::domain::token_name::TokenName::parse)]
+        name: crate::domain::token_name::TokenName,
         /// The database.
         #[command(flatten)]
         db: DatabaseArgs,
@@ -208,7 +208,7 @@ pub async fn backup(args: &BackupArgs) -> Result<(), Box<dyn std::error::Error>>
 
 /// Runs a `tactician token` command against the database directly.
 pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Error>> {
-    use crate::store::sqlite::{direct_connection, tokens};
+    use crate::store::sqlite::{open_existing, tokens};
     use sqlx::Connection;
     match command {
         TokenCommand::Create {
@@ -223,13 +223,13 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
                 .transpose()?;
             crate::auth::registry::check_binding(*role, user.as_ref())?;
             let issued = crate::auth::token::generate()?;
-            let mut conn = direct_connection(&db.database_url).await?;
+            let mut conn = open_existing(&db.database_url).await?;
             let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
             let record = tokens::create(
                 &mut tx,
                 &crate::store::tokens::NewToken {
                     id: issued.id.clone(),
-                    name: name.clone(),
+                    name: name.as_str().to_string(),
                     role: *role,
                     user_id: user,
                     secret_hash: issued.hash,
@@ -248,7 +248,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             eprintln!("The token is shown only now; store it safely.");
         }
         TokenCommand::List { db } => {
-            let mut conn = direct_connection(&db.database_url).await?;
+            let mut conn = open_existing(&db.database_url).await?;
             println!(
                 "{:<14} {:<10} {:<24} {:<26} {:<26} name",
                 "id", "role", "user", "created_at", "revoked_at"
@@ -268,7 +268,7 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             conn.close().await?;
         }
         TokenCommand::Revoke { id, db } => {
-            let mut conn = direct_connection(&db.database_url).await?;
+            let mut conn = open_existing(&db.database_url).await?;
             let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
             let revoked =
                 tokens::revoke(&mut tx, id, &crate::domain::timestamp::Timestamp::now()).await?;

@@ -112,8 +112,13 @@ pub struct ServeArgs {
     )]
     pub population_max_events: usize,
 
-    /// Lifetime of a decision id, s.
-    #[arg(long, env = "TACTICIAN_DECISION_TTL_SECS", default_value_t = 86_400)]
+    /// Lifetime of a decision id, s (at least 1).
+    #[arg(
+        long,
+        env = "TACTICIAN_DECISION_TTL_SECS",
+        default_value_t = 86_400,
+        value_parser = clap::value_parser!(u64).range(1..)
+    )]
     pub decision_ttl_secs: u64,
     /// Longest time a request may take before it is answered 503, s.
     #[arg(long, env = "TACTICIAN_REQUEST_TIMEOUT_SECS", default_value_t = 10)]
@@ -142,7 +147,8 @@ pub struct ServeArgs {
     /// Serve without tokens on a non-loopback address while no token exists.
     #[arg(long, env = "TACTICIAN_ALLOW_ANONYMOUS")]
     pub allow_anonymous: bool,
-    /// An admin token for containers (at least 16 characters); its hash is stored at start.
+    /// An admin token for containers (at least 16 visible ASCII characters); its hash is
+    /// stored at start, and a start without it revokes it.
     #[arg(long, env = "TACTICIAN_ADMIN_TOKEN", hide_env_values = true)]
     pub admin_token: Option<String>,
     /// Reader connections to the database.
@@ -180,6 +186,18 @@ impl ServeArgs {
             min_consistency: self.min_consistency,
             min_validation_accuracy: self.min_validation_accuracy,
         }
+    }
+
+    /// Checks every setting that clap's parsers cannot (or that a caller building the
+    /// settings in code may have set), and returns the worker's.
+    pub fn check(&self) -> Result<WorkerSettings, String> {
+        if self.decision_ttl_secs == 0 {
+            return Err("--decision-ttl-secs must be at least 1".into());
+        }
+        if let Some(secret) = &self.admin_token {
+            crate::auth::env_token::check(secret)?;
+        }
+        self.worker().map_err(|e| e.to_string())
     }
 
     /// The worker's settings, with the trainer's checked once.

@@ -2,6 +2,7 @@
 //!
 //! - [`token`]: the token format, secret generation, hashing, constant-time checks.
 //! - [`registry`]: the tokens in memory, refreshed when any process changes them.
+//! - [`env_token`]: the admin token `TACTICIAN_ADMIN_TOKEN` gives a container.
 //!
 //! | role | may |
 //! |---|---|
@@ -10,6 +11,7 @@
 //! | `dashboard` | read: models, versions, users, population, evaluation, metrics |
 //! | `admin` | everything, erasure, tokens |
 
+pub mod env_token;
 pub mod registry;
 pub mod token;
 

@@ -45,9 +45,19 @@ struct Active {
 struct Snapshot {
     version: i64,
     active: HashMap<String, Active>,
+    /// Whether the database has ever held a token (revoked ones count: tokens are never
+    /// deleted), so that authentication, once on, stays on whatever is revoked.
+    ever_held: bool,
 }
 
-/// Active tokens, and whether anonymous access is allowed while none exists.
+impl Snapshot {
+    fn open(&self, anonymous_when_empty: bool) -> bool {
+        anonymous_when_empty && !self.ever_held
+    }
+}
+
+/// Active tokens, and whether anonymous access is allowed: only until the database holds
+/// its first token.
 pub struct TokenRegistry {
     snapshot: RwLock<Snapshot>,
     anonymous_when_empty: bool,
@@ -61,27 +71,26 @@ impl TokenRegistry {
             snapshot: RwLock::new(Snapshot {
                 version: -1,
                 active: HashMap::new(),
+                ever_held: false,
             }),
             anonymous_when_empty,
         }
     }
 
-    /// Whether requests without a token are served (no token exists and it is allowed).
+    /// Whether requests without a token are served: it is allowed, and the database has
+    /// never held a token.
     pub fn is_open(&self) -> bool {
-        self.anonymous_when_empty
-            && self
-                .snapshot
-                .read()
-                .unwrap_or_else(|p| p.into_inner())
-                .active
-                .is_empty()
+        self.snapshot
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+            .open(self.anonymous_when_empty)
     }
 
     /// Who presents this `Authorization` header.
     pub fn authenticate(&self, header: Option<&str>) -> Result<Principal, AuthError> {
         let snapshot = self.snapshot.read().unwrap_or_else(|p| p.into_inner());
         let Some(header) = header else {
-            return if self.anonymous_when_empty && snapshot.active.is_empty() {
+            return if snapshot.open(self.anonymous_when_empty) {
                 Ok(Principal::Anonymous)
             } else {
                 Err(AuthError::Missing)
@@ -125,9 +134,9 @@ impl TokenRegistry {
         {
             return Ok(());
         }
-        let active: HashMap<String, Active> = store
-            .list_tokens()
-            .await?
+        let tokens = store.list_tokens().await?;
+        let ever_held = !tokens.is_empty();
+        let active: HashMap<String, Active> = tokens
             .into_iter()
             .filter(|t| t.revoked_at.is_none())
             .map(|t| {
@@ -135,7 +144,23 @@ impl TokenRegistry {
                 (t.id.clone(), Active { id, record: t })
             })
             .collect();
-        *self.snapshot.write().unwrap_or_else(|p| p.into_inner()) = Snapshot { version, active };
+        let fresh = Snapshot {
+            version,
+            active,
+            ever_held,
+        };
+        let mut snapshot = self.snapshot.write().unwrap_or_else(|p| p.into_inner());
+        let (was, is) = (
+            snapshot.open(self.anonymous_when_empty),
+            fresh.open(self.anonymous_when_empty),
+        );
+        // The first refresh (version -1) is the start, which `app` reports itself.
+        if snapshot.version >= 0 && was && !is {
+            tracing::warn!(
+                "authentication switched on: the first API token was created; requests without a token are refused from now on"
+            );
+        }
+        *snapshot = fresh;
         Ok(())
     }
 }

@@ -81,7 +81,8 @@ impl Reward {
         }
     }
 
-    /// The implied true action (`docs/decision-space.md`): the action if the user agreed, else the other arm.
+    /// The implied true action (`docs/decision-space.md`): the action if the user agreed,
+    /// else the other arm.
     pub fn implied_action(self, action: Action) -> Action {
         match self {
             Self::Agree => action,

@@ -111,7 +111,10 @@ impl Context {
             .filter_map(|(feature, value)| check(feature, value).err())
             .collect();
         if errors.is_empty() {
-            Ok(Self { values })
+            // -0 is 0: one number, one stored value, one fingerprint.
+            Ok(Self {
+                values: values.map(|v| v + 0.0),
+            })
         } else {
             Err(errors)
         }

@@ -24,6 +24,13 @@ fn check(kind: &'static str, text: &str) -> Result<(), IdError> {
             detail: format!("{kind} may only contain A-Z a-z 0-9 . _ : -, got {bad:?}"),
         });
     }
+    // `.` and `..` would be path segments of their own in a URL.
+    if text.chars().all(|c| c == '.') {
+        return Err(IdError {
+            kind,
+            detail: format!("{kind} must not consist of dots only, got {text:?}"),
+        });
+    }
     Ok(())
 }
 
@@ -122,5 +129,10 @@ mod tests {
         assert_eq!(e.kind, "event_id");
         assert!(e.detail.contains("' '"), "{}", e.detail);
         assert!(UserId::parse("ü").is_err());
+        for dots in [".", "..", "..."] {
+            let e = UserId::parse(dots).unwrap_err();
+            assert!(e.detail.contains("dots only"), "{}", e.detail);
+        }
+        assert!(EventId::parse("..a").is_ok());
     }
 }

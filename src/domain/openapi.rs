@@ -12,16 +12,18 @@ use super::context::{Context, FEATURES};
 use super::ids::MAX_ID_LEN;
 use super::timestamp::Timestamp;
 
-/// One user or event id, unanchored: what [`super::ids`] accepts.
+/// One user or event id, unanchored: characters of `[A-Za-z0-9._:-]`, not all of them dots
+/// (what [`super::ids`] accepts but its length, which the schemas give as min and max
+/// length, and lists do not bound).
 macro_rules! id_regex {
     () => {
-        "[A-Za-z0-9._:-]{1,128}"
+        "[A-Za-z0-9._:-]*[A-Za-z0-9_:-][A-Za-z0-9._:-]*"
     };
 }
 
-/// One user or event id, unanchored.
+/// One user or event id, unanchored, without its length bound.
 pub const ID_REGEX: &str = id_regex!();
-/// The pattern of user and event ids.
+/// The pattern of user and event ids (with `minLength` 1 and `maxLength` 128).
 pub const ID_PATTERN: &str = concat!("^", id_regex!(), "$");
 /// The pattern of a comma-separated list of 1 to 200 ids.
 pub const ID_LIST_PATTERN: &str = concat!("^", id_regex!(), "(,", id_regex!(), "){0,199}$");

@@ -4,8 +4,11 @@
 //! field named by its JSON pointer; a property test holds the two to the same verdict on
 //! every body (`body/tests.rs`).
 
+use std::cell::RefCell;
+use std::collections::HashSet;
+
 use axum::extract::{FromRequest, Request};
-use serde::de::DeserializeOwned;
+use serde::de::{DeserializeOwned, DeserializeSeed, MapAccess, SeqAccess, Visitor};
 use serde_json::Value;
 
 use super::BODY_LIMIT;
@@ -36,14 +39,18 @@ impl<S: Send + Sync, T: RequestBody, const LIMIT: usize> FromRequest<S> for Body
         let raw = RawJson::<LIMIT>::from_request(req, state).await?;
         match T::parse(&raw.0) {
             Ok(body) => Ok(Body(body)),
-            Err(_) => Err(refusal::<T>(&raw.value()?)),
+            Err(_) => Err(refusal::<T>(&raw.0, &raw.value()?)),
         }
     }
 }
 
-/// The `422` for a JSON value that is not a `T`.
-fn refusal<T: RequestBody>(value: &Value) -> ApiError {
-    let mut errors = T::explain(value);
+/// The `422` for a body that is not a `T`: its repeated keys, then what `T` finds wrong.
+fn refusal<T: RequestBody>(bytes: &[u8], value: &Value) -> ApiError {
+    let mut errors: Vec<FieldError> = repeated_key(bytes)
+        .map(|(pointer, key)| FieldError::new(pointer, format!("{key} is given more than once")))
+        .into_iter()
+        .collect();
+    errors.extend(T::explain(value));
     if errors.is_empty() {
         // Unreachable while the property test holds; a vague answer beats a wrong one.
         errors.push(FieldError::new("", "the request is invalid"));
@@ -53,13 +60,102 @@ fn refusal<T: RequestBody>(value: &Value) -> ApiError {
 
 /// Parses `bytes` as a JSON value with every `null` member of an object removed: an optional
 /// field sent as `null` counts as absent, also where serde would see a field (untagged
-/// enums, which refuse unknown fields before they look at values).
+/// enums, which refuse unknown fields before they look at values). A JSON value keeps the
+/// last of repeated keys, so a body that repeats one is refused first.
 pub fn parse_without_nulls<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, serde_json::Error> {
+    if let Some((_, key)) = repeated_key(bytes) {
+        return Err(serde::de::Error::custom(format!(
+            "{key} is given more than once"
+        )));
+    }
     let mut value: Value = serde_json::from_slice(bytes)?;
     if let Value::Object(map) = &mut value {
         map.retain(|_, v| !v.is_null());
     }
     serde_json::from_value(value)
+}
+
+/// The first key that an object in the JSON `bytes` repeats: its pointer and the key.
+/// Derived types refuse a repeated field themselves; a JSON value would keep the last.
+pub fn repeated_key(bytes: &[u8]) -> Option<(String, String)> {
+    let found = RefCell::new(None);
+    let walk = Walk {
+        pointer: String::new(),
+        found: &found,
+    };
+    // Malformed JSON is the caller's to report.
+    walk.deserialize(&mut serde_json::Deserializer::from_slice(bytes))
+        .ok()?;
+    found.into_inner()
+}
+
+/// Visits every value of a JSON document, noting the first repeated key.
+struct Walk<'a> {
+    pointer: String,
+    found: &'a RefCell<Option<(String, String)>>,
+}
+
+impl<'de> DeserializeSeed<'de> for Walk<'_> {
+    type Value = ();
+    fn deserialize<D: serde::Deserializer<'de>>(self, deserializer: D) -> Result<(), D::Error> {
+        deserializer.deserialize_any(self)
+    }
+}
+
+impl<'de> Visitor<'de> for Walk<'_> {
+    type Value = ();
+
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("any JSON value")
+    }
+    fn visit_bool<E>(self, _: bool) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_i64<E>(self, _: i64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_u64<E>(self, _: u64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_f64<E>(self, _: f64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_str<E>(self, _: &str) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_unit<E>(self) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
+        let mut index = 0usize;
+        loop {
+            let item = Walk {
+                pointer: format!("{}/{index}", self.pointer),
+                found: self.found,
+            };
+            if seq.next_element_seed(item)?.is_none() {
+                return Ok(());
+            }
+            index += 1;
+        }
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+        let mut keys = HashSet::new();
+        while let Some(key) = map.next_key::<String>()? {
+            let pointer = format!("{}/{}", self.pointer, super::parse::escape(&key));
+            if !keys.insert(key.clone()) {
+                let mut found = self.found.borrow_mut();
+                if found.is_none() {
+                    *found = Some((pointer.clone(), key));
+                }
+            }
+            map.next_value_seed(Walk {
+                pointer,
+                found: self.found,
+            })?;
+        }
+        Ok(())
+    }
 }
 
 /// A reward as the API takes it: the number 1 or -1, also written `1.0` or `-1.0`.

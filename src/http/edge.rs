@@ -17,7 +17,7 @@ use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 use axum::extract::Request;
-use axum::http::{Method, StatusCode};
+use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::response::Response;
 use tower::{Layer, Service};
 
@@ -139,6 +139,7 @@ where
     fn call(&mut self, request: Request) -> Self::Future {
         let started = Instant::now();
         let method = static_method(request.method());
+        let has_body = carries_body(&request);
         let admitted = Place::take(&self.edge)
             .ok_or_else(|| {
                 problem_response(
@@ -153,6 +154,7 @@ where
         let place = match admitted {
             Ok(place) => place,
             Err(response) => {
+                let response = close_if_unread(response, has_body);
                 count_answer(&self.edge, method, &response, started);
                 return Box::pin(std::future::ready(Ok(response)));
             }
@@ -170,10 +172,37 @@ where
                     None,
                 ),
             };
+            let response = close_if_unread(response, has_body);
             count_answer(&place.0, method, &response, started);
             Ok(response)
         })
     }
+}
+
+/// Whether the request has a body to read (a length above 0, or chunks).
+fn carries_body(request: &Request) -> bool {
+    let headers = request.headers();
+    headers.contains_key(header::TRANSFER_ENCODING)
+        || headers
+            .get(header::CONTENT_LENGTH)
+            .is_some_and(|v| v.as_bytes() != b"0")
+}
+
+/// A refusal that may leave the request's body unread, on a connection that carries one,
+/// ends that connection and says so. Left open, the unread body would be read as the next
+/// request; hyper closes such a connection instead, and without `Connection: close` a
+/// client reusing it fails on its next request.
+fn close_if_unread(mut response: Response, has_body: bool) -> Response {
+    let refused_early = matches!(
+        response.status().as_u16(),
+        401 | 403 | 413 | 415 | 429 | 503
+    );
+    if has_body && refused_early {
+        response
+            .headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    }
+    response
 }
 
 /// A request's place under the concurrency limit, given back when it is answered or dropped.

@@ -14,10 +14,6 @@ use super::BODY_LIMIT;
 use super::error::ApiError;
 use crate::domain::ids::UserId;
 
-/// A JSON body as a [`Value`]: `415` without a JSON content type, `413` over the route's
-/// body limit, `400` when it does not parse. Field rules are checked by [`super::parse`].
-pub struct JsonBody(pub Value);
-
 fn is_json(content_type: &str) -> bool {
     let essence = content_type.split(';').next().unwrap_or("").trim();
     let lower_starts = |prefix: &str| {
@@ -34,17 +30,6 @@ fn is_json(content_type: &str) -> bool {
     };
     essence.eq_ignore_ascii_case("application/json")
         || (lower_starts("application/") && lower_ends("+json"))
-}
-
-impl<S: Send + Sync> FromRequest<S> for JsonBody {
-    type Rejection = ApiError;
-
-    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        RawJson::<BODY_LIMIT>::from_request(req, state)
-            .await?
-            .value()
-            .map(JsonBody)
-    }
 }
 
 /// A JSON body's bytes, at most `LIMIT` of them, with the content type checked as for
@@ -74,6 +59,15 @@ impl<S: Send + Sync, const LIMIT: usize> FromRequest<S> for RawJson<LIMIT> {
             return Err(ApiError::UnsupportedMediaType(format!(
                 "Content-Type must be application/json, got {content_type:?}"
             )));
+        }
+        // A coded body (gzip, say) would read as malformed JSON; say what is refused instead.
+        if let Some(coding) = req.headers().get(header::CONTENT_ENCODING) {
+            let coding = coding.to_str().unwrap_or("").trim();
+            if !coding.eq_ignore_ascii_case("identity") {
+                return Err(ApiError::UnsupportedMediaType(format!(
+                    "Content-Encoding {coding:?} is not supported: send the body uncoded"
+                )));
+            }
         }
         let declared = req
             .headers()

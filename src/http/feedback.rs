@@ -7,13 +7,13 @@ use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
 use serde::Deserialize;
-use sha2::{Digest, Sha256};
 
 use serde_json::Value;
 
 use super::body::{self, Body, RequestBody};
 use super::error::{ApiError, FieldError, Problem};
 use super::extract::UserPath;
+use super::fingerprint::{feedback_fingerprints, fingerprints};
 use super::parse::{self, Errors, Object};
 use super::responses::{BodyTooLarge, InvalidFields, MalformedJson, NotJson, WritesUnavailable};
 use super::state::AppState;
@@ -169,24 +169,25 @@ fn generated_event_id() -> Result<EventId, ApiError> {
     EventId::parse(&uuid::Uuid::now_v7().to_string()).map_err(|e| ApiError::Internal(e.detail))
 }
 
-/// Hash of the fields the client sent, in a fixed order.
-fn fingerprint(parts: &[Option<String>]) -> [u8; 32] {
-    let mut h = Sha256::new();
-    for p in parts {
-        match p {
-            Some(s) => {
-                h.update([1]);
-                h.update((s.len() as u64).to_be_bytes());
-                h.update(s.as_bytes());
-            }
-            None => h.update([0]),
-        }
+/// The answer to feedback on a decision whose id has expired: a retry of the event that
+/// redeemed it is a retry like any other (`200` with the stored event); anything else is
+/// refused.
+async fn after_expiry(
+    state: &AppState,
+    user: &UserId,
+    body: &FeedbackByDecision,
+) -> Result<(StatusCode, Json<StoredFeedback>), ApiError> {
+    let expired = || ApiError::field("/decision_id", "decision_id has expired");
+    let event_id = match &body.event_id {
+        Some(e) => e.clone(),
+        None => EventId::parse(&body.decision_id).map_err(|_| expired())?,
+    };
+    let (fingerprint, _) =
+        feedback_fingerprints(body.reward, Some(&body.decision_id), None, body.occurred_at);
+    match state.store.stored_feedback(user, &event_id).await? {
+        Some((stored, print)) if print == fingerprint => Ok((StatusCode::OK, Json(stored))),
+        _ => Err(expired()),
     }
-    h.finalize().into()
-}
-
-fn context_text(c: &Context) -> String {
-    c.values().map(|v| v.to_bits().to_string()).join(",")
 }
 
 fn answer<T>(outcome: Appended<T>) -> Result<(StatusCode, Json<T>), ApiError> {
@@ -227,24 +228,24 @@ pub async fn post_feedback(
     };
     let (decision_id, given, context, action, propensity, source, version) = match &body {
         FeedbackRequest::ByDecision(b) => {
-            let claims = state
-                .decider
-                .key()
-                .verify(
-                    &user,
-                    &b.decision_id,
-                    now.unix_ms(),
-                    state.settings.decision_ttl_ms,
-                )
-                .map_err(|e| {
-                    ApiError::field(
-                        "/decision_id",
-                        match e {
-                            DecisionIdError::Expired => "decision_id has expired".to_string(),
-                            other => other.to_string(),
-                        },
-                    )
-                })?;
+            let verified = state.decider.key().verify(
+                &user,
+                &b.decision_id,
+                now.unix_ms(),
+                state.settings.decision_ttl_ms,
+            );
+            let claims = match verified {
+                Ok(claims) => claims,
+                Err(DecisionIdError::Expired) => return after_expiry(&state, &user, b).await,
+                Err(other) => return Err(ApiError::field("/decision_id", other.to_string())),
+            };
+            // Redeeming it would re-create an erased user.
+            if state.store.erased_since(&user, claims.issued_ms).await? {
+                return Err(ApiError::field(
+                    "/decision_id",
+                    "decision_id was issued before the user was erased",
+                ));
+            }
             (
                 Some(b.decision_id.as_str()),
                 None,
@@ -272,13 +273,8 @@ pub async fn post_feedback(
         }
         (None, None) => generated_event_id()?,
     };
-    let fingerprint = fingerprint(&[
-        Some(reward.as_i64().to_string()),
-        decision_id.map(str::to_string),
-        given.as_ref().map(|(c, _)| context_text(c)),
-        given.map(|(_, a)| a.as_str().to_string()),
-        occurred_at.map(|t| t.to_rfc3339()),
-    ]);
+    let (fingerprint, legacy_fingerprint) =
+        feedback_fingerprints(reward, decision_id, given, occurred_at);
     let outcome = state
         .store
         .append_feedback(NewFeedback {
@@ -294,6 +290,7 @@ pub async fn post_feedback(
             occurred_at: occurred_at.unwrap_or(now),
             received_at: now,
             fingerprint,
+            legacy_fingerprint,
         })
         .await?;
     if matches!(outcome, Appended::Created(_)) {
@@ -332,11 +329,13 @@ pub async fn post_demonstration(
         occurred_at,
     } = body;
     let now = Timestamp::now();
-    let fingerprint = fingerprint(&[
-        Some(context_text(&context)),
-        Some(action.as_str().to_string()),
-        occurred_at.map(|t| t.to_rfc3339()),
-    ]);
+    let (fingerprint, legacy_fingerprint) = fingerprints(Some(&context), |c| {
+        vec![
+            c,
+            Some(action.as_str().to_string()),
+            occurred_at.map(|t| t.to_rfc3339()),
+        ]
+    });
     let event_id = match event_id {
         Some(e) => e,
         None => generated_event_id()?,
@@ -351,6 +350,7 @@ pub async fn post_demonstration(
             occurred_at: occurred_at.unwrap_or(now),
             received_at: now,
             fingerprint,
+            legacy_fingerprint,
         })
         .await?;
     answer(outcome)

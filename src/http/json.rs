@@ -119,7 +119,8 @@ mod tests {
         (
             // Issued ids, and any text at all for the fallback.
             prop_oneof!["[A-Za-z0-9_-]{88}", any::<String>()],
-            crate::domain::openapi::ID_REGEX,
+            // Ids as the API takes them: never dots only.
+            "[A-Za-z0-9_:-][A-Za-z0-9._:-]{0,127}",
             any::<bool>(),
             proptest::option::of((float(), float())),
             float(),

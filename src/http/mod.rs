@@ -3,9 +3,14 @@
 //! - [`edge`]: the one middleware in front of every route (shedding, auth, timeout, metrics).
 //! - [`auth`]: who is calling and whether they may.
 //! - [`error`]: the one error type and problem+json.
-//! - [`extract`]: our JSON body, path and query extractors; [`json`]: sized JSON answers.
-//! - [`parse`]: request JSON → domain values, with a pointer for every bad field.
-//! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`ops`]: handlers.
+//! - [`extract`]: our raw body, path and query extractors; [`json`]: sized JSON answers.
+//! - [`body`]: request bodies, each one documented type that parses it; [`parse`]: the
+//!   field-by-field explanation of a body that does not, with a pointer for every bad field.
+//! - [`responses`]: the problem+json answers several operations document.
+//! - [`fingerprint`]: what tells a retried event from a conflicting one.
+//! - [`state`]: what every handler shares.
+//! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`tokens`], [`ops`]:
+//!   handlers.
 
 pub mod auth;
 pub mod body;
@@ -15,6 +20,7 @@ pub mod error;
 pub mod evaluation;
 pub mod extract;
 pub mod feedback;
+pub mod fingerprint;
 pub mod json;
 pub mod models;
 pub mod ops;

@@ -12,7 +12,7 @@ use crate::domain::ids::{EventId, UserId};
 use crate::domain::timestamp::Timestamp;
 
 /// Escapes a key for a JSON pointer (RFC 6901).
-fn escape(key: &str) -> String {
+pub fn escape(key: &str) -> String {
     key.replace('~', "~0").replace('/', "~1")
 }
 

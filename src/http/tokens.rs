@@ -18,6 +18,7 @@ use crate::auth::registry::check_binding;
 use crate::domain::ids::UserId;
 use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
+use crate::domain::token_name::TokenName;
 use crate::store::tokens::{NewToken, TokenRecord};
 
 /// Body of a token creation.
@@ -30,34 +31,6 @@ pub struct TokenRequest {
     pub user_id: Option<UserId>,
     /// A label for people.
     pub name: Option<TokenName>,
-}
-
-/// A label for people: at most 200 characters.
-#[derive(Debug, Clone, PartialEq, Eq, utoipa::ToSchema)]
-#[schema(value_type = String, max_length = 200)]
-pub struct TokenName(String);
-
-impl TokenName {
-    /// The longest label, in characters.
-    pub const MAX_CHARS: usize = 200;
-
-    /// Checks the length.
-    pub fn parse(text: &str) -> Result<Self, String> {
-        if text.chars().count() > Self::MAX_CHARS {
-            return Err(format!(
-                "name must be at most {} characters",
-                Self::MAX_CHARS
-            ));
-        }
-        Ok(Self(text.to_string()))
-    }
-}
-
-impl<'de> Deserialize<'de> for TokenName {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let text = String::deserialize(deserializer)?;
-        TokenName::parse(&text).map_err(serde::de::Error::custom)
-    }
 }
 
 impl RequestBody for TokenRequest {
@@ -128,7 +101,7 @@ pub async fn create(
         .store
         .create_token(NewToken {
             id: issued.id.clone(),
-            name: name.map_or_else(String::new, |n| n.0),
+            name: name.map_or_else(String::new, |n| n.as_str().to_string()),
             role,
             user_id: user,
             secret_hash: issued.hash,

@@ -105,6 +105,9 @@ pub async fn erase(
     UserPath(user): UserPath,
 ) -> Result<StatusCode, ApiError> {
     let existed = state.store.erase_user(&user).await?;
+    // The erasure revoked the user's hmi tokens; this process refuses them from now on,
+    // others within their next refresh.
+    state.tokens.refresh(state.store.as_ref()).await?;
     tracing::info!(user_id = %user, existed, "user erased");
     Ok(StatusCode::NO_CONTENT)
 }

@@ -1,4 +1,5 @@
-//! Replays the paper's experiment on simulated subjects over many seeds (`docs/learning.md`, "Reproducing the paper").
+//! Replays the paper's experiment on simulated subjects over many seeds
+//! (`docs/learning.md`, "Reproducing the paper").
 //!
 //! Each seed runs every subject through the protocol, the consistency gate and the trainer
 //! exactly as the service does, then fills the TABLE III matrix over the subjects that pass.

@@ -32,6 +32,12 @@ pub trait FeedbackLog: Send + Sync {
         &self,
         job: &RetrainJob,
     ) -> Result<Option<Vec<(String, Feedback)>>, StoreError>;
+    /// A stored event of the user, with the fingerprint of the fields it was sent with.
+    async fn stored_feedback(
+        &self,
+        user: &UserId,
+        event_id: &EventId,
+    ) -> Result<Option<(StoredFeedback, Vec<u8>)>, StoreError>;
     /// Users waiting for a retrain: with feedback no gate run has covered.
     async fn pending_retrains(&self) -> Result<i64, StoreError>;
 }
@@ -63,6 +69,16 @@ pub struct NewFeedback {
     pub received_at: Timestamp,
     /// Hash of the fields the client sent, to tell a retry from a conflict.
     pub fingerprint: [u8; 32],
+    /// The hash the same fields had before -0 was stored as 0, when they hold a zero: a
+    /// retry of an event stored then is a retry too.
+    pub legacy_fingerprint: Option<[u8; 32]>,
+}
+
+impl NewFeedback {
+    /// Whether a stored event with `fingerprint` was sent with this event's fields.
+    pub fn is_retry_of(&self, fingerprint: &[u8]) -> bool {
+        fingerprint == self.fingerprint || self.legacy_fingerprint.is_some_and(|l| fingerprint == l)
+    }
 }
 
 /// A stored feedback event, as the API returns it.

@@ -16,10 +16,14 @@ use crate::learn::trainer::TrainingReport;
 pub trait PopulationModels: Send + Sync {
     /// Users whose latest gate run passed steps 1–2, with the feedback seq it covered.
     async fn population_inputs(&self) -> Result<Vec<PopulationInput>, StoreError>;
-    /// Pooled feedback of the inputs, in stored order, with `user_id/event_id` identities.
-    async fn pooled_feedback(
+    /// A sample of at most `max` events of the inputs' pooled feedback, in stored order, with
+    /// `user_id/event_id` identities: the same events for the same inputs and `seed` on every
+    /// run, drawn while reading, so memory is bounded by `max` whatever the fleet's size.
+    async fn sampled_feedback(
         &self,
         inputs: &[PopulationInput],
+        max: usize,
+        seed: u64,
     ) -> Result<Vec<(String, Feedback)>, StoreError>;
     /// Records a population candidate; publishes it when it passed.
     async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError>;

@@ -1,15 +1,12 @@
-//! The population model (`docs/gate.md`, "The population model"): trained on the pooled feedback of the users who pass gate
-//! steps 1–2, when at least two do, on a seeded sample, judged by gate step 3, and retrained
-//! when its contributors or their data change, at most once per interval.
+//! The population model (`docs/gate.md`, "The population model"): trained on the pooled
+//! feedback of the users who pass gate steps 1–2, when at least two do, on a seeded sample
+//! that the store draws while it reads, judged by gate step 3, and retrained when its
+//! contributors or their data change, at most once per interval.
 
-use rand::SeedableRng;
-use rand::seq::index::sample;
-use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
 
 use super::{Step, Worker};
 use crate::domain::timestamp::Timestamp;
-use crate::learn::Feedback;
 use crate::learn::gate::judge_candidate;
 use crate::learn::split::split_feedback;
 use crate::learn::trainer::train;
@@ -59,27 +56,6 @@ fn fingerprint(inputs: &[PopulationInput]) -> Vec<u8> {
         h.update(i.covered_seq.to_be_bytes());
     }
     h.finalize().to_vec()
-}
-
-/// At most `max` events, chosen by a seeded sample and kept in stored order.
-fn sample_events(
-    mut pooled: Vec<(String, Feedback)>,
-    max: usize,
-    seed: u64,
-) -> Vec<(String, Feedback)> {
-    if pooled.len() <= max {
-        return pooled;
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut keep = sample(&mut rng, pooled.len(), max).into_vec();
-    keep.sort_unstable();
-    let mut out = Vec::with_capacity(max);
-    for (i, event) in pooled.drain(..).enumerate() {
-        if keep.binary_search(&i).is_ok() {
-            out.push(event);
-        }
-    }
-    out
 }
 
 /// Marks a population check as running, and ends it when dropped. The check takes the dirty
@@ -165,12 +141,18 @@ impl Worker {
             check.dealt_with = true;
             return Ok(PopulationCheck::NotDue(None));
         }
-        let pooled = self.store.pooled_feedback(&inputs).await?;
+        let events = self
+            .store
+            .sampled_feedback(
+                &inputs,
+                self.settings.population_max_events,
+                self.settings.seed,
+            )
+            .await?;
         let settings = self.settings.clone();
         let trained = self
             .pool
             .run(move || {
-                let events = sample_events(pooled, settings.population_max_events, settings.seed);
                 let (training, validation) = split_feedback(&events, settings.validation_fraction);
                 let result = train(&training, &validation, &settings.hyperparams, settings.seed);
                 (events.len(), judge_candidate(result, &settings.gate))

@@ -1,5 +1,5 @@
-//! The retrain schedule: which users wait for a retrain and when each falls due (`docs/retraining.md`),
-//! kept in memory and fed from the feedback log.
+//! The retrain schedule: which users wait for a retrain and when each falls due
+//! (`docs/retraining.md`), kept in memory and fed from the feedback log.
 //!
 //! The durable mark is the stored event itself: a user waits exactly while it has feedback
 //! above the seq its latest gate run covered (migration 0004). So the append writes nothing
@@ -253,8 +253,9 @@ mod tests {
         }
     }
 
-    /// The two rules of `docs/retraining.md` and the retry time: the earliest due user is claimed, whichever
-    /// rule makes it due, and a claimed user is not claimed again until its job is settled.
+    /// The two rules of `docs/retraining.md` and the retry time: the earliest due user is
+    /// claimed, whichever rule makes it due, and a claimed user is not claimed again until
+    /// its job is settled.
     #[test]
     fn the_earliest_due_user_is_claimed_by_either_rule_and_retries_wait() {
         let mut s = Schedule::new(TIMING, 0);

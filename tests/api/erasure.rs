@@ -65,3 +65,42 @@ async fn a_training_that_runs_during_erasure_cannot_bring_the_user_back() {
     let d = app.decide("victim", ctx(50.0, 30.0, 90.0), false).await;
     assert_eq!(d["policy"]["source"], "default");
 }
+
+#[tokio::test]
+async fn a_decision_issued_before_an_erasure_cannot_redeem_it_back() {
+    let app = spawn_app().await;
+    let decision = app.decide("gone", ctx(50.0, 30.0, 90.0), true).await;
+    let id = decision["decision_id"].as_str().unwrap().to_string();
+    let (status, _) = app
+        .feedback(
+            "gone",
+            json!({"reward": 1, "context": ctx(40.0, 60.0, 80.0), "action": "lane_keep"}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED);
+    assert_eq!(app.delete("/v1/users/gone").await, StatusCode::NO_CONTENT);
+    let (status, body) = app
+        .feedback("gone", json!({"decision_id": id, "reward": 1}))
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert!(
+        body["errors"][0]["detail"]
+            .as_str()
+            .unwrap()
+            .contains("erased")
+    );
+    assert_eq!(
+        app.model("gone").await.0,
+        StatusCode::NOT_FOUND,
+        "not re-created"
+    );
+    // A decision issued after the erasure is redeemed as usual.
+    let fresh = app.decide("gone", ctx(50.0, 30.0, 90.0), true).await;
+    let (status, _) = app
+        .feedback(
+            "gone",
+            json!({"decision_id": fresh["decision_id"], "reward": 1}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED);
+}

@@ -110,8 +110,10 @@ async fn forged_foreign_and_mixed_decision_ids_are_refused() {
 
 #[tokio::test]
 async fn an_expired_decision_id_is_refused() {
-    let app = spawn_app_with(|a| a.decision_ttl_secs = 0).await;
+    let app = spawn_app_with(|a| a.decision_ttl_secs = 1).await;
     let d = app.decide("u", ctx(60.0, 40.0, 90.0), false).await;
+    // The shortest lifetime, which the id has outlived.
+    tokio::time::sleep(std::time::Duration::from_millis(1100)).await;
     let (status, p) = app
         .feedback("u", json!({"decision_id": d["decision_id"], "reward": 1}))
         .await;

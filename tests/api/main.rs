@@ -7,9 +7,12 @@
 )]
 
 mod auth;
+mod auth_state;
 mod backup;
 mod bad_input;
+mod commands;
 mod concurrency;
+mod connections;
 mod cors;
 mod crash;
 mod decisions;
@@ -19,6 +22,7 @@ mod faults;
 mod feedback;
 mod fuzz_parsers;
 mod helpers;
+mod input_holes;
 mod learning_loop;
 mod load_shedding;
 mod openapi;

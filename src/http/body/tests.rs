@@ -166,7 +166,7 @@ fn token_bodies() -> BoxedStrategy<Value> {
             "name",
             (
                 vec![json!("ops"), json!(""), json!("x".repeat(200))],
-                vec![json!("x".repeat(201)), json!(5)],
+                vec![json!("x".repeat(201)), json!("a\u{1b}b"), json!(5)],
             ),
         ),
     ])

@@ -65,17 +65,71 @@ pub async fn migrate(url: &str) -> Result<String, StoreError> {
     Ok(version)
 }
 
-/// A migrated connection of its own, for commands that run beside a live server
-/// (`tactician token`, `tactician backup`).
-pub async fn direct_connection(url: &str) -> Result<SqliteConnection, StoreError> {
+/// A connection of its own to the database at `url`, created and migrated if need be.
+#[cfg(test)]
+pub(super) async fn direct_connection(url: &str) -> Result<SqliteConnection, StoreError> {
     migrate(url).await?;
     options(url)?.connect().await.during("opening the database")
 }
 
-/// Writes a consistent online copy of the database at `url` to `target` (`VACUUM INTO`),
-/// safe while the service runs. SQLite refuses a target that exists.
-pub async fn backup(url: &str, target: &str) -> Result<(), StoreError> {
-    let mut conn = direct_connection(url).await?;
+/// Why a command that works on an existing database (`tactician token`, `tactician backup`)
+/// cannot use the one at a URL. Only `serve` and `migrate` create or migrate a database.
+#[derive(Debug, thiserror::Error)]
+pub enum ExistingError {
+    /// No file at the URL.
+    #[error("no database at {0}: `tactician serve` or `tactician migrate` creates one")]
+    Missing(String),
+    /// The file's migrations are not this binary's.
+    #[error(
+        "the database at {url} has migrations {applied:?}, this binary has 1 to {expected}: migrate it with `tactician migrate` (or use the binary that matches it)"
+    )]
+    Migrations {
+        /// The database.
+        url: String,
+        /// The versions applied to it.
+        applied: Vec<i64>,
+        /// The newest version this binary has.
+        expected: i64,
+    },
+    /// The database could not be read.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// A connection to the existing database at `url`, whose migrations are exactly this
+/// binary's; nothing is created or migrated.
+pub async fn open_existing(url: &str) -> Result<SqliteConnection, ExistingError> {
+    let options = options(url)?.create_if_missing(false);
+    let file = options.get_filename();
+    if file.as_os_str().is_empty() || !file.exists() {
+        return Err(ExistingError::Missing(url.to_string()));
+    }
+    let mut conn = options.connect().await.during("opening the database")?;
+    let applied: Vec<(i64, Vec<u8>)> = sqlx::query_as(
+        "SELECT version, checksum FROM _sqlx_migrations WHERE success = 1 ORDER BY version",
+    )
+    .fetch_all(&mut conn)
+    .await
+    .unwrap_or_default();
+    let ours: Vec<(i64, Vec<u8>)> = MIGRATOR
+        .iter()
+        .map(|m| (m.version, m.checksum.to_vec()))
+        .collect();
+    if applied != ours {
+        conn.close().await.during("closing the database")?;
+        return Err(ExistingError::Migrations {
+            url: url.to_string(),
+            applied: applied.into_iter().map(|(v, _)| v).collect(),
+            expected: ours.last().map_or(0, |(v, _)| *v),
+        });
+    }
+    Ok(conn)
+}
+
+/// Writes a consistent online copy of the existing database at `url` to `target`
+/// (`VACUUM INTO`), safe while the service runs. SQLite refuses a target that exists.
+pub async fn backup(url: &str, target: &str) -> Result<(), ExistingError> {
+    let mut conn = open_existing(url).await?;
     sqlx::query("VACUUM INTO ?")
         .bind(target)
         .execute(&mut conn)

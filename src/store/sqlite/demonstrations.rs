@@ -37,7 +37,7 @@ impl WriteJob for AppendDemonstration {
         .await?;
         if let Some(row) = existing {
             let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
-            let outcome = if fingerprint == d.fingerprint {
+            let outcome = if d.is_retry_of(&fingerprint) {
                 Appended::Duplicate(StoredDemonstration {
                     event_id: row.try_get("event_id")?,
                     user_id: row.try_get("user_id")?,

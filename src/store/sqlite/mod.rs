@@ -34,7 +34,7 @@ use std::time::Duration;
 use sqlx::ConnectOptions;
 use sqlx::sqlite::{SqlitePool, SqlitePoolOptions};
 
-pub use connection::{backup, direct_connection, migrate};
+pub use connection::{ExistingError, backup, migrate, open_existing};
 
 use crate::store::{ChangeSink, StoreError};
 use group_commit::{WriteJob, WriterHandle};

@@ -86,23 +86,33 @@ impl PopulationModels for SqliteStore {
             })
             .collect()
     }
-    async fn pooled_feedback(
+    async fn sampled_feedback(
         &self,
         inputs: &[PopulationInput],
+        max: usize,
+        seed: u64,
     ) -> Result<Vec<(String, Feedback)>, StoreError> {
         let pairs: Vec<(&str, i64)> = inputs
             .iter()
             .map(|i| (i.user_id.as_str(), i.covered_seq))
             .collect();
+        // The draw is a multiplicative hash of the event's seq, below 2^31 and computed
+        // without overflowing SQLite's 64-bit integers; SQLite keeps only the `max` lowest
+        // draws while it reads (ORDER BY with LIMIT), so memory is bounded by the sample.
         let rows = sqlx::query(
-            "SELECT f.user_id, f.event_id, f.front_gap_m, f.rear_gap_m, f.rear_speed_kph, f.action,
-                    f.reward
-             FROM json_each(?) j
-             JOIN feedback f ON f.user_id = json_extract(j.value, '$[0]')
-                            AND f.seq <= json_extract(j.value, '$[1]')
-             ORDER BY f.seq",
+            "SELECT user_id, event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward
+             FROM (SELECT f.seq, f.user_id, f.event_id, f.front_gap_m, f.rear_gap_m,
+                          f.rear_speed_kph, f.action, f.reward,
+                          ((f.seq % 2147483648) * 1103515245 + ?2) % 2147483648 AS draw
+                   FROM json_each(?1) j
+                   JOIN feedback f ON f.user_id = json_extract(j.value, '$[0]')
+                                  AND f.seq <= json_extract(j.value, '$[1]')
+                   ORDER BY draw, f.seq LIMIT ?3)
+             ORDER BY seq",
         )
         .bind(rows::to_json(&pairs))
+        .bind(i64::try_from(seed % (1 << 31)).unwrap_or(0))
+        .bind(i64::try_from(max).unwrap_or(i64::MAX))
         .fetch_all(&self.pool)
         .await
         .during("reading pooled feedback")?;
@@ -121,6 +131,7 @@ impl PopulationModels for SqliteStore {
             })
             .collect()
     }
+
     async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError> {
         self.write(RecordPopulation(record)).await
     }

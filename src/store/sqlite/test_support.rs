@@ -36,6 +36,7 @@ pub fn event(user: &str, id: &str, received_ms: i64) -> NewFeedback {
         occurred_at: Timestamp::from_unix_ms(received_ms),
         received_at: Timestamp::from_unix_ms(received_ms),
         fingerprint: [id.len() as u8; 32],
+        legacy_fingerprint: None,
     }
 }
 

@@ -3,6 +3,7 @@
 //! and bulk import.
 
 use async_trait::async_trait;
+use sha2::{Digest, Sha256};
 use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
@@ -66,7 +67,13 @@ pub(super) async fn ensure_user(
     Ok(())
 }
 
-/// Erases a user: their `hmi` tokens are revoked and every row is deleted.
+/// What an erasure keeps of a user: the SHA-256 of the id.
+fn user_hash(user: &UserId) -> Vec<u8> {
+    Sha256::digest(user.as_str().as_bytes()).to_vec()
+}
+
+/// Erases a user: their `hmi` tokens are revoked, every row is deleted, and the erasure is
+/// noted (the user's hash and the time) so decisions issued before it are refused.
 struct EraseUser(UserId);
 
 #[async_trait]
@@ -81,7 +88,30 @@ impl WriteJob for EraseUser {
             .execute(&mut *conn)
             .await?
             .rows_affected();
+        sqlx::query("INSERT INTO erasures (user_hash, erased_ms) VALUES (?, ?)")
+            .bind(user_hash(&self.0))
+            .bind(Timestamp::unix_ms_now())
+            .execute(&mut *conn)
+            .await?;
         Ok((deleted > 0, vec![Change::Erased(self.0.clone())]))
+    }
+}
+
+/// Deletes the erasures noted before a time.
+struct ForgetErasures(i64);
+
+#[async_trait]
+impl WriteJob for ForgetErasures {
+    type Output = u64;
+    const OPERATION: &'static str = "forgetting old erasures";
+
+    async fn apply(&self, conn: &mut SqliteConnection) -> Result<Applied<u64>, StoreError> {
+        let deleted = sqlx::query("DELETE FROM erasures WHERE erased_ms < ?")
+            .bind(self.0)
+            .execute(&mut *conn)
+            .await?
+            .rows_affected();
+        Ok((deleted, Vec::new()))
     }
 }
 
@@ -222,6 +252,22 @@ impl Users for SqliteStore {
 
     async fn import_user(&self, import: UserImport) -> Result<(), StoreError> {
         self.write(ImportUser(import)).await
+    }
+
+    async fn erased_since(&self, user: &UserId, since_ms: i64) -> Result<bool, StoreError> {
+        let found: Option<i64> = sqlx::query_scalar(
+            "SELECT 1 FROM erasures WHERE user_hash = ? AND erased_ms >= ? LIMIT 1",
+        )
+        .bind(user_hash(user))
+        .bind(since_ms)
+        .fetch_optional(&self.pool)
+        .await
+        .during("reading erasures")?;
+        Ok(found.is_some())
+    }
+
+    async fn forget_erasures(&self, before_ms: i64) -> Result<u64, StoreError> {
+        self.write(ForgetErasures(before_ms)).await
     }
 }
 

@@ -1,9 +1,9 @@
 //! One retraining worker per database file, however many processes open it.
 //!
 //! Two workers on one database would each schedule every waiting user and could train the
-//! same user at once, against "one job per user at a time" (`docs/retraining.md`) — a rolling restart that
-//! overlaps two processes, or a second `--role worker` started by mistake. The worker that runs
-//! holds an exclusive advisory lock (`flock`) on a file beside the database,
+//! same user at once, against "one job per user at a time" (`docs/retraining.md`) — a rolling
+//! restart that overlaps two processes, or a second `--role worker` started by mistake. The
+//! worker that runs holds an exclusive advisory lock (`flock`) on a file beside the database,
 //! `<database>.worker-lock`; any other waits for it. The kernel drops the lock when the holding
 //! process ends, however it ends, so a crashed worker leaves nothing stale behind. The file's
 //! contents are never read or written, but it must stay while servers run: a new file under

@@ -217,7 +217,7 @@ impl Known {
     fn refusal(&self, f: &NewFeedback) -> Result<Appended<StoredFeedback>, StoreError> {
         let key = (f.user_id.to_string(), f.event_id.to_string());
         if let Some((fingerprint, event)) = self.events.get(&key) {
-            return Ok(if fingerprint[..] == f.fingerprint[..] {
+            return Ok(if f.is_retry_of(fingerprint) {
                 Appended::Duplicate(event.clone())
             } else {
                 Appended::Conflict(format!(

@@ -13,6 +13,7 @@ use sqlx::{Row, SqliteConnection};
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
 use super::rows;
+use crate::domain::ids::{EventId, UserId};
 use crate::domain::policy_source::PolicySource;
 use crate::learn::Feedback;
 use crate::store::error::During;
@@ -173,6 +174,26 @@ impl FeedbackLog for SqliteStore {
             ));
         }
         Ok(Some(out))
+    }
+
+    async fn stored_feedback(
+        &self,
+        user: &UserId,
+        event_id: &EventId,
+    ) -> Result<Option<(StoredFeedback, Vec<u8>)>, StoreError> {
+        let row = sqlx::query(
+            "SELECT event_id, user_id, decision_id, front_gap_m, rear_gap_m, rear_speed_kph,
+                    action, reward, propensity, policy_source, model_version, occurred_at,
+                    received_at, fingerprint
+             FROM feedback WHERE user_id = ? AND event_id = ?",
+        )
+        .bind(user.as_str())
+        .bind(event_id.as_str())
+        .fetch_optional(&self.pool)
+        .await
+        .during("reading a feedback event")?;
+        row.map(|r| Ok((stored_feedback(&r)?, r.try_get("fingerprint")?)))
+            .transpose()
     }
 
     async fn pending_retrains(&self) -> Result<i64, StoreError> {
