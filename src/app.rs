@@ -15,6 +15,7 @@ use crate::domain::timestamp::Timestamp;
 use crate::http::EdgeSettings;
 use crate::http::auth::TokenRateLimit;
 use crate::http::evaluation::EvaluationCache;
+use crate::http::serve::{ConnectionLimits, default_max_connections, serve};
 use crate::http::state::{AppState, HttpSettings, Services};
 use crate::metrics::Metrics;
 use crate::serving::cache::PolicyCache;
@@ -144,14 +145,13 @@ pub async fn run(
         rate_limit: TokenRateLimit::new(args.rate_limit_per_second).map(Arc::new),
     });
     let address = listener.local_addr()?;
-    let served = if args.role == crate::config::ProcessRole::Worker {
+    if args.role == crate::config::ProcessRole::Worker {
         tracing::info!("worker only: not serving HTTP");
         drop(listener);
         // Nothing will use the handlers' state; holding it would keep the store, and so the
         // writer, alive past shutdown.
         drop(state);
         shutdown.cancelled().await;
-        Ok(())
     } else {
         tracing::info!(%address, "listening");
         let edge = EdgeSettings {
@@ -160,11 +160,21 @@ pub async fn run(
             cors_allowed_origins: args.cors_allowed_origins.clone(),
         };
         let app = crate::http::router(state, &edge);
-        let stop = shutdown.clone();
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async move { stop.cancelled().await })
-            .await
-    };
+        let limits = ConnectionLimits {
+            header_read_timeout: Duration::from_secs(args.header_read_timeout_secs),
+            keep_alive_timeout: Duration::from_secs(args.keep_alive_timeout_secs),
+            max_connections: args
+                .max_connections
+                .map_or_else(default_max_connections, |n| {
+                    usize::try_from(n).unwrap_or(usize::MAX)
+                }),
+        };
+        tracing::info!(
+            max_connections = limits.max_connections,
+            "connection limits"
+        );
+        serve(listener, app, limits, shutdown.clone()).await;
+    }
     shutdown.cancel();
     tracker.close();
     tracker.wait().await;
@@ -174,7 +184,7 @@ pub async fn run(
     // The writer commits what is queued and stops once the last store handle is gone.
     let _ = writer_task.await;
     tracing::info!("stopped");
-    served.map_err(AppError::from)
+    Ok(())
 }
 
 /// Deletes, once a minute until shutdown, the erasures older than the decision lifetime: no

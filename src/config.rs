@@ -135,6 +135,20 @@ pub struct ServeArgs {
         value_parser = clap::value_parser!(u64).range(0..=1000)
     )]
     pub write_batch_wait_ms: u64,
+    /// Longest from a request's first byte to the end of its head, s; a connection that
+    /// takes longer is closed.
+    #[arg(long, env = "TACTICIAN_HEADER_READ_TIMEOUT_SECS", default_value_t = 10,
+        value_parser = clap::value_parser!(u64).range(1..))]
+    pub header_read_timeout_secs: u64,
+    /// Longest a kept-alive connection waits for its next request, s.
+    #[arg(long, env = "TACTICIAN_KEEP_ALIVE_TIMEOUT_SECS", default_value_t = 60,
+        value_parser = clap::value_parser!(u64).range(1..))]
+    pub keep_alive_timeout_secs: u64,
+    /// Most connections open at once; one more is closed at once (default: the process's
+    /// file limit less 64 for the database and logs).
+    #[arg(long, env = "TACTICIAN_MAX_CONNECTIONS",
+        value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_connections: Option<u64>,
     /// Requests handled at once; beyond this they are answered 503 at once (load shedding).
     #[arg(long, env = "TACTICIAN_MAX_CONCURRENT_REQUESTS", default_value_t = 512)]
     pub max_concurrent_requests: usize,
@@ -193,6 +207,15 @@ impl ServeArgs {
     pub fn check(&self) -> Result<WorkerSettings, String> {
         if self.decision_ttl_secs == 0 {
             return Err("--decision-ttl-secs must be at least 1".into());
+        }
+        if self.header_read_timeout_secs == 0 || self.keep_alive_timeout_secs == 0 {
+            return Err(
+                "--header-read-timeout-secs and --keep-alive-timeout-secs must be at least 1"
+                    .into(),
+            );
+        }
+        if self.max_connections == Some(0) {
+            return Err("--max-connections must be at least 1".into());
         }
         if let Some(secret) = &self.admin_token {
             crate::auth::env_token::check(secret)?;

@@ -8,7 +8,8 @@
 //!   field-by-field explanation of a body that does not, with a pointer for every bad field.
 //! - [`responses`]: the problem+json answers several operations document.
 //! - [`fingerprint`]: what tells a retried event from a conflicting one.
-//! - [`state`]: what every handler shares.
+//! - [`state`]: what every handler shares; [`serve`]: accepting connections, with their
+//!   limits.
 //! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`tokens`], [`ops`]:
 //!   handlers.
 
@@ -26,6 +27,7 @@ pub mod models;
 pub mod ops;
 pub mod parse;
 pub mod responses;
+pub mod serve;
 pub mod state;
 pub mod tokens;
 pub mod users;

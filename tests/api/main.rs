@@ -29,4 +29,5 @@ mod openapi;
 mod persistence;
 mod process;
 mod rate_limits;
+mod slow_clients;
 mod timeouts;
