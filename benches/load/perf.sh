@@ -9,6 +9,7 @@
 #   benches/load/perf.sh mixed       # decisions while 2 000 feedback events/s retrain 200 users
 #   benches/load/perf.sh retrain     # worker throughput: 1 000 users × 180 events to published models
 #   benches/load/perf.sh startup     # ready time and memory on 100 000 users vs an empty database
+#   benches/load/perf.sh population  # peak memory and time of a population retrain on 1 000 000 pooled events
 #   benches/load/perf.sh all
 #
 # Settings: ROUNDS (3), DURATION seconds per run (10), CONNECTIONS (64), USERS (100000).
@@ -196,12 +197,32 @@ bench_startup() {
     kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
 }
 
+bench_population() {
+    # 5 556 contributing users × 180 events: 1 000 080 pooled events. The fixture publishes
+    # every user's model; marking them contributors is what their gate runs would do.
+    local users=5556 db="$work/population.db"
+    "$load_root/target/release/examples/fixture" "$db" "$users" 180 > /dev/null
+    python3 -c 'import sqlite3, sys; c = sqlite3.connect(sys.argv[1]); c.execute("UPDATE user_state SET contributes = 1"); c.commit()' "$db"
+    local t0; t0=$(date +%s%N)
+    "$bin" serve --role worker --population-interval-secs 0 --log-format json \
+        --database-url "sqlite://$db" 2> "$work/population.log" &
+    local worker=$!; pids+=("$worker")
+    until grep -q '"population model retrained"\|population model not trained' "$work/population.log"; do sleep 0.05; done
+    local took_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
+    local peak; peak=$(awk '/^VmHWM/ {print $2}' "/proc/$worker/status")
+    sleep 2
+    local after; after=$(rss_kib "$worker")
+    awk -v t="$took_ms" -v p="$peak" -v a="$after" 'BEGIN {
+        printf "population 1 000 080 pooled events: retrained %.1f s after start; peak RSS %.1f MiB, %.1f MiB 2 s later\n", t / 1000, p / 1024, a / 1024 }'
+    kill "$worker"; wait "$worker" 2>/dev/null || true
+}
+
 build_release
 (cd "$load_root" && cargo build --release --locked --quiet --examples)
 ensure_wrk
 ulimit -n 65536 2>/dev/null || true
 case "${1:-all}" in
-    decisions|batch|feedback|mixed|retrain|startup) with_machine_share "$1" "bench_$1" ;;
-    all) for figure in decisions batch feedback mixed retrain startup; do with_machine_share "$figure" "bench_$figure"; done ;;
+    decisions|batch|feedback|mixed|retrain|startup|population) with_machine_share "$1" "bench_$1" ;;
+    all) for figure in decisions batch feedback mixed retrain startup population; do with_machine_share "$figure" "bench_$figure"; done ;;
     *) echo "unknown figure ${1}" >&2; exit 2 ;;
 esac

@@ -22,7 +22,7 @@ use crate::domain::context::Context;
 use crate::domain::ids::EventId;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
-use crate::serving::decision_id::DecisionIdError;
+use crate::serving::decision_id::{DecisionIdError, check_text};
 use crate::store::Appended;
 use crate::store::demonstrations::{NewDemonstration, StoredDemonstration};
 use crate::store::feedback::{NewFeedback, StoredFeedback};
@@ -45,6 +45,8 @@ pub struct FeedbackByDecision {
     #[serde(deserialize_with = "body::reward")]
     pub reward: Reward,
     /// A decision issued to this user, unexpired.
+    #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9_-]+$")]
+    #[serde(deserialize_with = "decision_id_text")]
     pub decision_id: String,
     /// Unique per user; the decision id when absent.
     pub event_id: Option<EventId>,
@@ -92,8 +94,11 @@ impl RequestBody for FeedbackRequest {
         }
         explain_event_fields(&obj, &mut errors);
         let decision_id = obj.get("decision_id");
-        if let Some(v) = decision_id {
-            parse::string(v, "/decision_id", "decision_id", &mut errors);
+        if let Some(v) = decision_id
+            && let Some(text) = parse::string(v, "/decision_id", "decision_id", &mut errors)
+            && let Err(e) = check_text(text)
+        {
+            errors.push("/decision_id", e);
         }
         let context = obj.get("context");
         let action = obj.get("action");
@@ -120,6 +125,13 @@ impl RequestBody for FeedbackRequest {
         }
         errors.into_vec()
     }
+}
+
+/// A decision id's text, refused as [`check_text`] refuses it.
+fn decision_id_text<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<String, D::Error> {
+    let text = String::deserialize(deserializer)?;
+    check_text(&text).map_err(serde::de::Error::custom)?;
+    Ok(text)
 }
 
 /// Body of a demonstration post.

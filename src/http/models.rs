@@ -252,7 +252,8 @@ pub async fn versions(
         Some(text) => Some(
             text.parse::<i64>()
                 .ok()
-                .filter(|v| *v > 0 && text.len() <= 18)
+                // 0 is a cursor before every version: an empty page.
+                .filter(|v| *v >= 0 && text.len() <= 18)
                 .ok_or_else(|| {
                     ApiError::field(
                         "/cursor",

@@ -20,10 +20,10 @@ use std::time::Duration;
 
 use axum::Router;
 use hyper::body::Incoming;
-use hyper_util::rt::{TokioIo, TokioTimer};
+use hyper_util::rt::TokioIo;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::{Notify, Semaphore};
+use tokio::sync::Semaphore;
 use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
@@ -95,7 +95,7 @@ pub async fn serve(
             drop(stream);
             continue;
         };
-        let _ = stream.set_nodelay(true);
+
         let (router, shutdown) = (router.clone(), shutdown.clone());
         connections.spawn(async move {
             connection(stream, router, limits, shutdown).await;
@@ -131,12 +131,19 @@ async fn connection(
         }
     });
     let mut builder = hyper::server::conn::http1::Builder::new();
-    builder.timer(TokioTimer::new()).header_read_timeout(None);
+    // No hyper timer: its header timeout cannot tell a slow head from an idle connection,
+    // and the watchdog below times both.
+    builder.header_read_timeout(None);
     let conn = builder.serve_connection(io, service);
     tokio::pin!(conn);
+    // One timer for the connection's life, reset only when it fires: a timer made for each
+    // wake of the connection would cost more than the requests. It never sleeps past the
+    // header-read timeout, so a head that begins while it sleeps is seen in time to be cut
+    // at its own deadline.
+    let watchdog = tokio::time::sleep(limits.header_read_timeout);
+    tokio::pin!(watchdog);
     let mut draining = false;
     loop {
-        let deadline = activity.deadline(&limits);
         tokio::select! {
             served = conn.as_mut() => {
                 if let Err(e) = served {
@@ -148,21 +155,17 @@ async fn connection(
                 conn.as_mut().graceful_shutdown();
                 draining = true;
             }
-            () = activity.changed.notified() => {}
-            () = sleep_until(deadline) => {
-                if activity.deadline(&limits).is_some_and(|d| d <= Instant::now()) {
+            () = &mut watchdog => {
+                let now = Instant::now();
+                let due = activity.deadline(&limits);
+                if due.is_some_and(|d| d <= now) {
                     tracing::debug!(phase = ?activity.phase(), "connection closed: it overstayed");
                     return;
                 }
+                let cap = now + limits.header_read_timeout;
+                watchdog.as_mut().reset(due.map_or(cap, |d| d.min(cap)));
             }
         }
-    }
-}
-
-async fn sleep_until(deadline: Option<Instant>) {
-    match deadline {
-        Some(at) => tokio::time::sleep_until(at).await,
-        None => std::future::pending().await,
     }
 }
 
@@ -183,8 +186,6 @@ struct Activity {
     /// When the phase began, ms after `origin`.
     since_ms: AtomicU64,
     origin: Instant,
-    /// Wakes the connection's task to recompute its deadline.
-    changed: Notify,
 }
 
 impl Activity {
@@ -193,7 +194,6 @@ impl Activity {
             phase: AtomicU8::new(Phase::Idle as u8),
             since_ms: AtomicU64::new(0),
             origin: Instant::now(),
-            changed: Notify::new(),
         }
     }
 
@@ -206,13 +206,12 @@ impl Activity {
     }
 
     fn set(&self, phase: Phase) {
-        let ms = u64::try_from(self.origin.elapsed().as_millis()).unwrap_or(u64::MAX);
-        self.since_ms.store(ms, Ordering::Relaxed);
-        self.phase.store(phase as u8, Ordering::Relaxed);
-        if phase == Phase::ReadingHead {
-            // The head's deadline is sooner than the idle one the task sleeps towards.
-            self.changed.notify_one();
+        // A busy connection has no deadline, so no clock to read.
+        if phase != Phase::Busy {
+            let ms = u64::try_from(self.origin.elapsed().as_millis()).unwrap_or(u64::MAX);
+            self.since_ms.store(ms, Ordering::Relaxed);
         }
+        self.phase.store(phase as u8, Ordering::Relaxed);
     }
 
     /// When the connection overstays its current phase; `None` while it is busy.

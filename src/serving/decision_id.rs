@@ -20,6 +20,30 @@ const FORMAT: u8 = 1;
 const PAYLOAD: usize = 1 + 8 + 8 + 24 + 1 + 8;
 const TAG: usize = 16;
 
+/// The longest decision id a request may carry: the event-id limit, since a decision id is
+/// also the default event id. Today's ids are 88 characters.
+pub const MAX_TEXT_LEN: usize = 128;
+
+/// Whether `text` can be a decision id at all: 1 to [`MAX_TEXT_LEN`] characters of the
+/// base64url alphabet. Only [`DecisionKey::verify`] says whether it is one.
+pub fn check_text(text: &str) -> Result<(), String> {
+    let len = text.chars().count();
+    if !(1..=MAX_TEXT_LEN).contains(&len) {
+        return Err(format!(
+            "decision_id must be 1 to {MAX_TEXT_LEN} characters long, got {len}"
+        ));
+    }
+    if let Some(bad) = text
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_')))
+    {
+        return Err(format!(
+            "decision_id may only contain A-Z a-z 0-9 - _, got {bad:?}"
+        ));
+    }
+    Ok(())
+}
+
 /// What a decision id carries.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DecisionClaims {
