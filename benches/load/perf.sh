@@ -212,9 +212,19 @@ bench_population() {
     local peak; peak=$(awk '/^VmHWM/ {print $2}' "/proc/$worker/status")
     sleep 2
     local after; after=$(rss_kib "$worker")
-    awk -v t="$took_ms" -v p="$peak" -v a="$after" 'BEGIN {
-        printf "population 1 000 080 pooled events: retrained %.1f s after start; peak RSS %.1f MiB, %.1f MiB 2 s later\n", t / 1000, p / 1024, a / 1024 }'
     kill "$worker"; wait "$worker" 2>/dev/null || true
+    # The baseline: the same worker on the same database, whose population model is now up
+    # to date, so nothing is read for it.
+    "$bin" serve --role worker --population-interval-secs 0 --log-format json \
+        --database-url "sqlite://$db" 2> "$work/population-idle.log" &
+    worker=$!; pids+=("$worker")
+    sleep "$(awk -v t="$took_ms" 'BEGIN { print t / 1000 + 2 }')"
+    local idle; idle=$(rss_kib "$worker")
+    local idle_peak; idle_peak=$(awk '/^VmHWM/ {print $2}' "/proc/$worker/status")
+    kill "$worker"; wait "$worker" 2>/dev/null || true
+    awk -v t="$took_ms" -v p="$peak" -v a="$after" -v i="$idle" -v ip="$idle_peak" 'BEGIN {
+        printf "population 1 000 080 pooled events: retrained %.1f s after start; peak RSS %.1f MiB, %.1f MiB 2 s later\n", t / 1000, p / 1024, a / 1024
+        printf "population baseline, the same worker with nothing to retrain: RSS %.1f MiB, peak %.1f MiB\n", i / 1024, ip / 1024 }'
 }
 
 build_release
