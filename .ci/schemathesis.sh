@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Fuzzes the running server from its committed OpenAPI document with a pinned schemathesis.
-# Token and erasure operations are left out (tested on their own); rate limits are off and the
-# concurrency limit is raised for the run. Usage: .ci/schemathesis.sh [MAX_EXAMPLES]
+# Three runs: the conformance checks on every operation, then every check (`--checks all`)
+# with what remains excluded named below, each with its reason. Token and erasure
+# operations are left out (tested on their own); rate limits are off and the concurrency
+# limit is raised for the run. Usage: .ci/schemathesis.sh [MAX_EXAMPLES]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
@@ -29,14 +31,29 @@ for _ in $(seq 100); do
 done
 [ -n "$address" ] || { cat "$work/server.log"; echo "server did not start" >&2; exit 1; }
 
-"$venv/bin/schemathesis" run "$root/openapi/openapi.json" \
-    --url "http://$address" \
-    --header "Authorization: Bearer $token" \
-    --checks not_a_server_error,status_code_conformance,content_type_conformance,response_headers_conformance,response_schema_conformance,negative_data_rejection \
+st() {
+    "$venv/bin/schemathesis" run "$root/openapi/openapi.json" \
+        --url "http://$address" \
+        --header "Authorization: Bearer $token" \
+        --exclude-method DELETE \
+        --max-examples "$examples" \
+        --seed 20261213 \
+        --workers 1 \
+        --no-color \
+        "$@"
+}
+
+# The checks the API has always passed, on every operation but the token routes.
+st --checks not_a_server_error,status_code_conformance,content_type_conformance,response_headers_conformance,response_schema_conformance,negative_data_rejection \
     --exclude-path-regex '^/v1/tokens' \
-    --exclude-method DELETE \
-    --max-examples "$examples" \
-    --seed 20261213 \
-    --workers 1 \
-    --no-color \
     --report junit --report-junit-path "$root/target/schemathesis-junit.xml"
+
+# Every check, on the same operations but two.
+st --checks all --exclude-path-regex '^/v1/tokens|/feedback$|^/v1/evaluation$'
+
+# Those two, with every check but positive_data_acceptance ("a schema-valid request is
+# accepted"), which they cannot pass: a decision_id is accepted only with a valid MAC, which
+# no schema can describe, and a user listed twice in ?users= is refused, which a pattern for
+# a list cannot say.
+st --checks all --exclude-checks positive_data_acceptance \
+    --include-path-regex '/feedback$|^/v1/evaluation$'
