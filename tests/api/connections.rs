@@ -144,3 +144,114 @@ async fn every_refusal_before_the_body_is_read_says_connection_close() {
         "{ok}"
     );
 }
+
+/// Reads one answer from `stream`: its head (lower-cased) once the body its
+/// `content-length` announces has arrived too.
+async fn read_answer(stream: &mut TcpStream) -> Result<String, String> {
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        if let Some(end) = got.windows(4).position(|w| w == b"\r\n\r\n") {
+            let head = String::from_utf8_lossy(&got[..end]).to_lowercase();
+            let length: usize = head
+                .lines()
+                .find_map(|l| l.strip_prefix("content-length:"))
+                .and_then(|v| v.trim().parse().ok())
+                .unwrap_or(0);
+            if got.len() >= end + 4 + length {
+                return Ok(head);
+            }
+        }
+        let n = tokio::time::timeout(Duration::from_secs(5), stream.read(&mut buf))
+            .await
+            .map_err(|_| "no answer within 5 s".to_string())?
+            .map_err(|e| e.to_string())?;
+        if n == 0 {
+            return Err("the connection closed".into());
+        }
+        got.extend_from_slice(&buf[..n]);
+    }
+}
+
+/// What the header is for: a client that keeps its connection unless told otherwise sends
+/// its next request after each kind of refusal, and gets its answer. (An HTTP client
+/// library would hide a failure here: it retries a request that met a reset.)
+#[tokio::test]
+async fn the_next_request_after_each_refusal_is_answered() {
+    let open = spawn_app().await;
+    let closed = spawn_app().await;
+    let (_, fleet) = create_token(&closed, None, json!({"role": "fleet"})).await;
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let small = br#"{"reward": 1}"#.to_vec();
+    let large = vec![b' '; 30 * 1024];
+    let over = vec![b' '; 65 * 1024];
+    let json = "application/json";
+    let feedback = "/v1/users/u/feedback";
+    let cases = [
+        (
+            "401",
+            closed.address,
+            request(feedback, json, None, small.len()),
+            &small,
+        ),
+        (
+            "401",
+            closed.address,
+            request(feedback, json, None, large.len()),
+            &large,
+        ),
+        (
+            "403",
+            closed.address,
+            request(feedback, json, Some(&fleet), large.len()),
+            &large,
+        ),
+        (
+            "413",
+            open.address,
+            request(feedback, json, None, over.len()),
+            &over,
+        ),
+        (
+            "415",
+            open.address,
+            request(feedback, "text/plain", None, small.len()),
+            &small,
+        ),
+        (
+            "415",
+            open.address,
+            request(feedback, "text/plain", None, large.len()),
+            &large,
+        ),
+    ];
+    let next = "GET /healthz HTTP/1.1\r\nhost: t\r\n\r\n";
+    for (status, address, head, body) in &cases {
+        for delay in [None, Some(Duration::from_millis(50))] {
+            let mut stream = TcpStream::connect(address).await.unwrap();
+            stream.write_all(head.as_bytes()).await.unwrap();
+            if let Some(delay) = delay {
+                tokio::time::sleep(delay).await;
+            }
+            let _ = stream.write_all(body).await;
+            let answer = read_answer(&mut stream).await.unwrap();
+            assert!(
+                answer.starts_with(&format!("http/1.1 {status}")),
+                "{answer}"
+            );
+            if answer.contains("connection: close") {
+                stream = TcpStream::connect(address).await.unwrap();
+            }
+            let followed = match stream.write_all(next.as_bytes()).await {
+                Ok(()) => read_answer(&mut stream).await,
+                Err(e) => Err(e.to_string()),
+            };
+            assert!(
+                followed
+                    .as_ref()
+                    .is_ok_and(|a| a.starts_with("http/1.1 200")),
+                "after {status} {delay:?}: {followed:?}"
+            );
+        }
+    }
+}
