@@ -2,6 +2,7 @@
 //! 50 candidates are kept), and the contributors' pooled feedback.
 
 use async_trait::async_trait;
+use futures_util::TryStreamExt;
 use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
@@ -96,14 +97,14 @@ impl PopulationModels for SqliteStore {
             .iter()
             .map(|i| (i.user_id.as_str(), i.covered_seq))
             .collect();
-        // The draw is a multiplicative hash of the event's seq, below 2^31 and computed
-        // without overflowing SQLite's 64-bit integers; SQLite keeps only the `max` lowest
+        // The draw is a multiplicative hash of the event's seq offset by the seed, below 2^31
+        // and computed without overflowing SQLite's 64-bit integers; SQLite keeps only the `max` lowest
         // draws while it reads (ORDER BY with LIMIT), so memory is bounded by the sample.
-        let rows = sqlx::query(
+        let mut stream = sqlx::query(
             "SELECT user_id, event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward
              FROM (SELECT f.seq, f.user_id, f.event_id, f.front_gap_m, f.rear_gap_m,
                           f.rear_speed_kph, f.action, f.reward,
-                          ((f.seq % 2147483648) * 1103515245 + ?2) % 2147483648 AS draw
+                          (((f.seq % 2147483648) + ?2) * 1103515245) % 2147483648 AS draw
                    FROM json_each(?1) j
                    JOIN feedback f ON f.user_id = json_extract(j.value, '$[0]')
                                   AND f.seq <= json_extract(j.value, '$[1]')
@@ -113,23 +114,22 @@ impl PopulationModels for SqliteStore {
         .bind(rows::to_json(&pairs))
         .bind(i64::try_from(seed % (1 << 31)).unwrap_or(0))
         .bind(i64::try_from(max).unwrap_or(i64::MAX))
-        .fetch_all(&self.pool)
-        .await
-        .during("reading pooled feedback")?;
-        rows.iter()
-            .map(|r| {
-                let user: String = r.try_get("user_id")?;
-                let event: String = r.try_get("event_id")?;
-                Ok((
-                    format!("{user}/{event}"),
-                    Feedback {
-                        context: rows::context(r)?,
-                        action: rows::action(r)?,
-                        reward: rows::reward(r)?,
-                    },
-                ))
-            })
-            .collect()
+        .fetch(&self.pool);
+        // Row by row: the sample is all that is held, not the driver's rows as well.
+        let mut sample = Vec::with_capacity(max.min(1 << 16));
+        while let Some(r) = stream.try_next().await.during("reading pooled feedback")? {
+            let user: String = r.try_get("user_id")?;
+            let event: String = r.try_get("event_id")?;
+            sample.push((
+                format!("{user}/{event}"),
+                Feedback {
+                    context: rows::context(&r)?,
+                    action: rows::action(&r)?,
+                    reward: rows::reward(&r)?,
+                },
+            ));
+        }
+        Ok(sample)
     }
 
     async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError> {
@@ -169,5 +169,60 @@ impl PopulationModels for SqliteStore {
             out.latest = Some(v);
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::FeedbackLog;
+    use crate::store::sqlite::test_support::{event, temp_store};
+
+    /// The sample is at most `max` events of the inputs' covered feedback, in stored order,
+    /// the same on every read, and all of it when the pool is small enough.
+    #[tokio::test]
+    async fn the_sample_is_bounded_stable_ordered_and_covers_only_the_inputs() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _writer) = temp_store(&dir).await;
+        for i in 0..300 {
+            let user = ["a", "b", "c"][i % 3];
+            store
+                .append_feedback(event(user, &format!("e{i}"), i as i64))
+                .await
+                .unwrap();
+        }
+        // a and b contribute, a only through seq 150; c does not.
+        let inputs = [
+            PopulationInput {
+                user_id: UserId::parse("a").unwrap(),
+                covered_seq: 150,
+            },
+            PopulationInput {
+                user_id: UserId::parse("b").unwrap(),
+                covered_seq: 300,
+            },
+        ];
+        let all = store.sampled_feedback(&inputs, 1_000, 7).await.unwrap();
+        assert_eq!(all.len(), 50 + 100);
+        let sample = store.sampled_feedback(&inputs, 40, 7).await.unwrap();
+        assert_eq!(sample.len(), 40);
+        assert_eq!(
+            sample,
+            store.sampled_feedback(&inputs, 40, 7).await.unwrap()
+        );
+        assert_ne!(
+            sample,
+            store.sampled_feedback(&inputs, 40, 8).await.unwrap()
+        );
+        let order: Vec<usize> = sample
+            .iter()
+            .map(|(id, _)| all.iter().position(|(a, _)| a == id).unwrap())
+            .collect();
+        assert!(order.windows(2).all(|w| w[0] < w[1]), "in stored order");
+        let from_a = sample.iter().filter(|(id, _)| id.starts_with("a/")).count();
+        assert!(
+            from_a > 0 && from_a < 40,
+            "both users are drawn from: {from_a} of a"
+        );
     }
 }
