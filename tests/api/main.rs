@@ -29,5 +29,6 @@ mod openapi;
 mod persistence;
 mod process;
 mod rate_limits;
+mod reproduce;
 mod slow_clients;
 mod timeouts;
