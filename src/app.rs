@@ -163,11 +163,11 @@ pub async fn run(
         let limits = ConnectionLimits {
             header_read_timeout: Duration::from_secs(args.header_read_timeout_secs),
             keep_alive_timeout: Duration::from_secs(args.keep_alive_timeout_secs),
-            max_connections: args
-                .max_connections
-                .map_or_else(default_max_connections, |n| {
-                    usize::try_from(n).unwrap_or(usize::MAX)
-                }),
+            max_connections: args.max_connections.map_or_else(
+                // The readers and the writer.
+                || default_max_connections(args.db_readers as usize + 1),
+                |n| usize::try_from(n).unwrap_or(usize::MAX),
+            ),
         };
         tracing::info!(
             max_connections = limits.max_connections,

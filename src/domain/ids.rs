@@ -8,6 +8,19 @@ use compact_str::CompactString;
 pub const MAX_ID_LEN: usize = 128;
 
 fn check(kind: &'static str, text: &str) -> Result<(), IdError> {
+    check_stored(kind, text)?;
+    // `.` and `..` would be path segments of their own in a URL.
+    if text.chars().all(|c| c == '.') {
+        return Err(IdError {
+            kind,
+            detail: format!("{kind} must not consist of dots only, got {text:?}"),
+        });
+    }
+    Ok(())
+}
+
+/// The rules an id stored before ids of dots only were refused still meets.
+fn check_stored(kind: &'static str, text: &str) -> Result<(), IdError> {
     let len = text.chars().count();
     if !(1..=MAX_ID_LEN).contains(&len) {
         return Err(IdError {
@@ -22,13 +35,6 @@ fn check(kind: &'static str, text: &str) -> Result<(), IdError> {
         return Err(IdError {
             kind,
             detail: format!("{kind} may only contain A-Z a-z 0-9 . _ : -, got {bad:?}"),
-        });
-    }
-    // `.` and `..` would be path segments of their own in a URL.
-    if text.chars().all(|c| c == '.') {
-        return Err(IdError {
-            kind,
-            detail: format!("{kind} must not consist of dots only, got {text:?}"),
         });
     }
     Ok(())
@@ -54,6 +60,12 @@ macro_rules! id_type {
             /// Checks length (1–128) and alphabet (`[A-Za-z0-9._:-]`).
             pub fn parse(text: &str) -> Result<Self, IdError> {
                 check($kind, text).map(|()| Self(CompactString::new(text)))
+            }
+
+            /// An id read back from storage: the rules of [`Self::parse`] but the one that
+            /// came later (not dots only), so that data stored before it stays readable.
+            pub fn parse_stored(text: &str) -> Result<Self, IdError> {
+                check_stored($kind, text).map(|()| Self(CompactString::new(text)))
             }
 
             /// Checks the rules without keeping the text.
@@ -134,5 +146,6 @@ mod tests {
             assert!(e.detail.contains("dots only"), "{}", e.detail);
         }
         assert!(EventId::parse("..a").is_ok());
+        assert!(UserId::parse_stored("..").is_ok(), "stored before the rule");
     }
 }

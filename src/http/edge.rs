@@ -180,7 +180,7 @@ where
 }
 
 /// Whether the request has a body to read (a length above 0, or chunks).
-fn carries_body(request: &Request) -> bool {
+pub fn carries_body(request: &Request) -> bool {
     let headers = request.headers();
     headers.contains_key(header::TRANSFER_ENCODING)
         || headers
@@ -188,14 +188,15 @@ fn carries_body(request: &Request) -> bool {
             .is_some_and(|v| v.as_bytes() != b"0")
 }
 
-/// A refusal that may leave the request's body unread, on a connection that carries one,
+/// A refusal that may leave the request's body unread, on a request that carries one,
 /// ends that connection and says so. Left open, the unread body would be read as the next
 /// request; hyper closes such a connection instead, and without `Connection: close` a
 /// client reusing it fails on its next request.
-fn close_if_unread(mut response: Response, has_body: bool) -> Response {
+pub fn close_if_unread(mut response: Response, has_body: bool) -> Response {
+    // 404, 405 and a bad path id (422) are answered before any body is read too.
     let refused_early = matches!(
         response.status().as_u16(),
-        401 | 403 | 413 | 415 | 429 | 503
+        401 | 403 | 404 | 405 | 413 | 415 | 422 | 429 | 503
     );
     if has_body && refused_early {
         response

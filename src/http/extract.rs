@@ -123,7 +123,14 @@ impl<S: Send + Sync> FromRequestParts<S> for UserPath {
                     .to_string(),
             )
         })?;
-        UserId::parse(&raw)
+        // A POST may create the user: it takes only ids that are valid now. Reading and
+        // erasing also reach users stored before ids of dots only were refused.
+        let parsed = if parts.method == axum::http::Method::POST {
+            UserId::parse(&raw)
+        } else {
+            UserId::parse_stored(&raw)
+        };
+        parsed
             .map(UserPath)
             .map_err(|e| ApiError::field("/user_id", e.detail))
     }

@@ -269,6 +269,7 @@ fn unguarded(
 ) -> Response {
     let started = Instant::now();
     let response = problem_response(status, detail, None);
+    let response = edge::close_if_unread(response, edge::carries_body(request));
     edge::count_unguarded(state, request.method(), route, &response, started);
     response
 }

@@ -44,12 +44,16 @@ pub struct ConnectionLimits {
 /// the listener, the logs, a backup or the CLI beside the server.
 pub const RESERVED_FILES: usize = 64;
 
-/// The default cap on connections: the process's file limit less [`RESERVED_FILES`].
-pub fn default_max_connections() -> usize {
+/// The default cap on connections: the process's file limit less [`RESERVED_FILES`] and
+/// three descriptors (the database, its WAL and its index) for each of the `db_connections`.
+pub fn default_max_connections(db_connections: usize) -> usize {
     let limit = rustix::process::getrlimit(rustix::process::Resource::Nofile)
         .current
         .map_or(usize::MAX, |n| usize::try_from(n).unwrap_or(usize::MAX));
-    limit.saturating_sub(RESERVED_FILES).max(1)
+    limit
+        .saturating_sub(RESERVED_FILES)
+        .saturating_sub(db_connections.saturating_mul(3))
+        .max(1)
 }
 
 /// Serves `router` on `listener` until `shutdown`; then stops accepting, lets every
@@ -60,7 +64,10 @@ pub async fn serve(
     limits: ConnectionLimits,
     shutdown: CancellationToken,
 ) {
-    let open = Arc::new(Semaphore::new(limits.max_connections));
+    // An unlimited file limit would ask for more places than a semaphore holds.
+    let open = Arc::new(Semaphore::new(
+        limits.max_connections.min(Semaphore::MAX_PERMITS),
+    ));
     let connections = TaskTracker::new();
     let mut pause = Pause::default();
     let mut refused = Throttled::default();
@@ -189,9 +196,11 @@ struct Activity {
 }
 
 impl Activity {
+    /// A new connection is timed as a begun head: a client that connects and sends nothing
+    /// holds a place no longer than one that sends half a head.
     fn new() -> Self {
         Self {
-            phase: AtomicU8::new(Phase::Idle as u8),
+            phase: AtomicU8::new(Phase::ReadingHead as u8),
             since_ms: AtomicU64::new(0),
             origin: Instant::now(),
         }
@@ -331,9 +340,12 @@ mod tests {
             max_connections: 1,
         };
         let activity = Activity::new();
+        let fresh = activity.deadline(&limits).unwrap();
+        activity.set(Phase::Idle);
         let idle = activity.deadline(&limits).unwrap();
         activity.set(Phase::ReadingHead);
         let head = activity.deadline(&limits).unwrap();
+        assert!(fresh < idle, "a new connection is due as a begun head");
         assert!(head < idle, "a begun head is due sooner than an idle wait");
         activity.set(Phase::Busy);
         assert_eq!(activity.deadline(&limits), None);

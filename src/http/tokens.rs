@@ -108,7 +108,10 @@ pub async fn create(
             created_at: Timestamp::now(),
         })
         .await?;
-    state.tokens.refresh(state.store.as_ref()).await?;
+    // The change has committed: a failed refresh is the background refresh's to repeat.
+    if let Err(e) = state.tokens.refresh(state.store.as_ref()).await {
+        tracing::warn!(error = %e.chain(), "could not refresh API tokens");
+    }
     tracing::info!(token_id = %record.id, role = role.as_str(), "token created");
     Ok((
         StatusCode::CREATED,
@@ -143,7 +146,10 @@ pub async fn revoke(
     if !revoked && !state.store.list_tokens().await?.iter().any(|t| t.id == id) {
         return Err(ApiError::NotFound(format!("no token has id {id:?}")));
     }
-    state.tokens.refresh(state.store.as_ref()).await?;
+    // The change has committed: a failed refresh is the background refresh's to repeat.
+    if let Err(e) = state.tokens.refresh(state.store.as_ref()).await {
+        tracing::warn!(error = %e.chain(), "could not refresh API tokens");
+    }
     tracing::info!(token_id = %id, "token revoked");
     Ok(StatusCode::NO_CONTENT)
 }

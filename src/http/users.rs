@@ -60,7 +60,10 @@ pub async fn list(
     let limit = query.limit(50, 500)?;
     let after = match query.get("cursor") {
         None => None,
-        Some(text) => Some(UserId::parse(text).map_err(|e| ApiError::field("/cursor", e.detail))?),
+        // A seek position: any id the store may hold, older ones included.
+        Some(text) => {
+            Some(UserId::parse_stored(text).map_err(|e| ApiError::field("/cursor", e.detail))?)
+        }
     };
     let rows = state.store.users(after.as_ref(), limit + 1).await?;
     let more = rows.len() > limit as usize;
@@ -106,8 +109,11 @@ pub async fn erase(
 ) -> Result<StatusCode, ApiError> {
     let existed = state.store.erase_user(&user).await?;
     // The erasure revoked the user's hmi tokens; this process refuses them from now on,
-    // others within their next refresh.
-    state.tokens.refresh(state.store.as_ref()).await?;
+    // others within their next refresh. The erasure has committed: a failed refresh is the
+    // background refresh's to repeat, not the client's.
+    if let Err(e) = state.tokens.refresh(state.store.as_ref()).await {
+        tracing::warn!(error = %e.chain(), "could not refresh API tokens after an erasure");
+    }
     tracing::info!(user_id = %user, existed, "user erased");
     Ok(StatusCode::NO_CONTENT)
 }

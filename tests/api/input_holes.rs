@@ -187,3 +187,45 @@ async fn a_retry_of_a_redeemed_decision_is_a_retry_after_the_id_expired() {
             .contains("expired")
     );
 }
+
+#[tokio::test]
+async fn a_user_of_dots_stored_before_the_rule_stays_readable_and_erasable() {
+    let app = spawn_app().await;
+    let (status, _) = app
+        .feedback(
+            "u",
+            json!({"reward": 1, "context": ctx(50.0, 30.0, 90.0), "action": "lane_keep"}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED);
+    let (db, dir) = app.stop().await;
+    let out = std::process::Command::new("python3")
+        .args([
+            "-c",
+            "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); c.execute(\"INSERT INTO users (user_id, incarnation, created_at) VALUES ('...', 99, '2026-01-01T00:00:00.000Z')\"); c.commit()",
+            db.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let app = crate::helpers::start(crate::helpers::test_settings(&db), db.clone()).await;
+    let (status, users) = app.get("/v1/users").await;
+    assert_eq!(status, StatusCode::OK, "{users}");
+    assert_eq!(users["users"][0]["user_id"], "...");
+    assert_eq!(app.delete("/v1/users/...").await, StatusCode::NO_CONTENT);
+    let (_, users) = app.get("/v1/users").await;
+    assert_eq!(users["users"].as_array().unwrap().len(), 1, "{users}");
+    // New data for such an id is still refused.
+    let (status, _) = app
+        .post(
+            "/v1/users/.../decisions",
+            &json!({"context": ctx(50.0, 30.0, 90.0)}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    drop(dir);
+}

@@ -43,7 +43,7 @@ pub fn user_id<I: sqlx::ColumnIndex<SqliteRow>>(
     column: I,
 ) -> Result<UserId, StoreError> {
     let text: String = row.try_get(column)?;
-    UserId::parse(&text).map_err(corrupt)
+    UserId::parse_stored(&text).map_err(corrupt)
 }
 
 pub fn timestamp(row: &SqliteRow, column: &str) -> Result<Timestamp, StoreError> {

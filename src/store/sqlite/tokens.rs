@@ -32,7 +32,7 @@ fn record(row: &SqliteRow) -> Result<TokenRecord, StoreError> {
         role: Role::parse(&role)
             .ok_or_else(|| StoreError::corrupt(format!("stored role {role:?}")))?,
         user_id: user
-            .map(|u| UserId::parse(&u).map_err(StoreError::corrupt))
+            .map(|u| UserId::parse_stored(&u).map_err(StoreError::corrupt))
             .transpose()?,
         secret_hash: row.try_get("secret_hash")?,
         created_at: rows::timestamp(row, "created_at")?,
