@@ -207,6 +207,8 @@ fn answer<T>(outcome: Appended<T>) -> Result<(StatusCode, Json<T>), ApiError> {
         Appended::Created(e) => Ok((StatusCode::CREATED, Json(e))),
         Appended::Duplicate(e) => Ok((StatusCode::OK, Json(e))),
         Appended::Conflict(detail) => Err(ApiError::Conflict(detail)),
+        // Redeeming a decision issued before an erasure would re-create the user.
+        Appended::Refused(detail) => Err(ApiError::field("/decision_id", detail)),
     }
 }
 
@@ -238,7 +240,8 @@ pub async fn post_feedback(
         FeedbackRequest::ByDecision(b) => (b.reward, b.event_id.clone(), b.occurred_at),
         FeedbackRequest::ByContext(b) => (b.reward, b.event_id.clone(), b.occurred_at),
     };
-    let (decision_id, given, context, action, propensity, source, version) = match &body {
+    let (decision_id, issued_ms, given, context, action, propensity, source, version) = match &body
+    {
         FeedbackRequest::ByDecision(b) => {
             let verified = state.decider.key().verify(
                 &user,
@@ -251,15 +254,9 @@ pub async fn post_feedback(
                 Err(DecisionIdError::Expired) => return after_expiry(&state, &user, b).await,
                 Err(other) => return Err(ApiError::field("/decision_id", other.to_string())),
             };
-            // Redeeming it would re-create an erased user.
-            if state.store.erased_since(&user, claims.issued_ms).await? {
-                return Err(ApiError::field(
-                    "/decision_id",
-                    "decision_id was issued before the user was erased",
-                ));
-            }
             (
                 Some(b.decision_id.as_str()),
+                Some(claims.issued_ms),
                 None,
                 claims.context,
                 claims.action,
@@ -269,6 +266,7 @@ pub async fn post_feedback(
             )
         }
         FeedbackRequest::ByContext(b) => (
+            None,
             None,
             Some((b.context, b.action)),
             b.context,
@@ -285,7 +283,7 @@ pub async fn post_feedback(
         }
         (None, None) => generated_event_id()?,
     };
-    let (fingerprint, legacy_fingerprint) =
+    let (fingerprint, legacy_fingerprints) =
         feedback_fingerprints(reward, decision_id, given, occurred_at);
     let outcome = state
         .store
@@ -293,6 +291,7 @@ pub async fn post_feedback(
             user_id: user,
             event_id,
             decision_id: decision_id.map(str::to_string),
+            issued_ms,
             context,
             action,
             reward,
@@ -302,7 +301,7 @@ pub async fn post_feedback(
             occurred_at: occurred_at.unwrap_or(now),
             received_at: now,
             fingerprint,
-            legacy_fingerprint,
+            legacy_fingerprints,
         })
         .await?;
     if matches!(outcome, Appended::Created(_)) {
@@ -341,7 +340,7 @@ pub async fn post_demonstration(
         occurred_at,
     } = body;
     let now = Timestamp::now();
-    let (fingerprint, legacy_fingerprint) = fingerprints(Some(&context), |c| {
+    let (fingerprint, legacy_fingerprints) = fingerprints(Some(&context), |c| {
         vec![
             c,
             Some(action.as_str().to_string()),
@@ -362,7 +361,7 @@ pub async fn post_demonstration(
             occurred_at: occurred_at.unwrap_or(now),
             received_at: now,
             fingerprint,
-            legacy_fingerprint,
+            legacy_fingerprints,
         })
         .await?;
     answer(outcome)

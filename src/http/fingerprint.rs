@@ -24,11 +24,22 @@ fn fingerprint(parts: &[Option<String>]) -> [u8; 32] {
     h.finalize().into()
 }
 
-/// A context as fingerprinted; `legacy` writes its zeros as -0, as events whose context
-/// held a -0 were fingerprinted before -0 was stored as 0.
-fn context_text(c: &Context, legacy: bool) -> String {
+/// A context as fingerprinted, the zeros whose bits are set in `minus` written as -0: events
+/// whose context held a -0 were fingerprinted so before -0 was stored as 0.
+fn context_text(c: &Context, minus: u32) -> String {
+    let mut zero = 0;
     c.values()
-        .map(|v| if legacy && v == 0.0 { -0.0f64 } else { v })
+        .map(|v| {
+            if v != 0.0 {
+                return v;
+            }
+            zero += 1;
+            if minus & (1 << (zero - 1)) != 0 {
+                -0.0f64
+            } else {
+                v
+            }
+        })
         .map(|v| v.to_bits().to_string())
         .join(",")
 }
@@ -39,7 +50,7 @@ pub fn feedback_fingerprints(
     decision_id: Option<&str>,
     given: Option<(Context, Action)>,
     occurred_at: Option<Timestamp>,
-) -> ([u8; 32], Option<[u8; 32]>) {
+) -> ([u8; 32], Vec<[u8; 32]>) {
     fingerprints(given.as_ref().map(|(c, _)| c), |c| {
         vec![
             Some(reward.as_i64().to_string()),
@@ -51,15 +62,44 @@ pub fn feedback_fingerprints(
     })
 }
 
-/// The fingerprint of the fields `parts` gives for a context text, and the legacy one when
-/// the context holds a zero.
+/// The fingerprint of the fields `parts` gives for a context text, and the legacy ones: one
+/// for each way of signing the context's zeros (at most 7 for 3 zeros) but all positive.
 pub fn fingerprints(
     context: Option<&Context>,
     parts: impl Fn(Option<String>) -> Vec<Option<String>>,
-) -> ([u8; 32], Option<[u8; 32]>) {
-    let current = fingerprint(&parts(context.map(|c| context_text(c, false))));
-    let legacy = context
-        .filter(|c| c.values().contains(&0.0))
-        .map(|c| fingerprint(&parts(Some(context_text(c, true)))));
+) -> ([u8; 32], Vec<[u8; 32]>) {
+    let current = fingerprint(&parts(context.map(|c| context_text(c, 0))));
+    let legacy = context.map_or_else(Vec::new, |c| {
+        let zeros = c.values().iter().filter(|v| **v == 0.0).count() as u32;
+        (1..(1u32 << zeros))
+            .map(|minus| fingerprint(&parts(Some(context_text(c, minus)))))
+            .collect()
+    });
     (current, legacy)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_signing_of_the_zeros_is_a_legacy_fingerprint() {
+        let c = Context::new([0.0, 30.0, 0.0]).unwrap();
+        let parts = |c: Option<String>| vec![c];
+        let (current, legacy) = fingerprints(Some(&c), parts);
+        assert_eq!(legacy.len(), 3);
+        let texts = ["0,30,-0", "-0,30,0", "-0,30,-0"].map(|t| {
+            let bits: Vec<String> = t
+                .split(',')
+                .map(|v| v.parse::<f64>().unwrap().to_bits().to_string())
+                .collect();
+            fingerprint(&[Some(bits.join(","))])
+        });
+        for t in texts {
+            assert!(legacy.contains(&t));
+        }
+        assert!(!legacy.contains(&current));
+        let none = Context::new([1.0, 30.0, 2.0]).unwrap();
+        assert!(fingerprints(Some(&none), parts).1.is_empty());
+    }
 }

@@ -45,14 +45,14 @@ pub struct NewDemonstration {
     pub received_at: Timestamp,
     /// Hash of the fields the client sent.
     pub fingerprint: [u8; 32],
-    /// As [`crate::store::feedback::NewFeedback::legacy_fingerprint`].
-    pub legacy_fingerprint: Option<[u8; 32]>,
+    /// As [`crate::store::feedback::NewFeedback::legacy_fingerprints`].
+    pub legacy_fingerprints: Vec<[u8; 32]>,
 }
 
 impl NewDemonstration {
     /// Whether a stored demonstration with `fingerprint` was sent with these fields.
     pub fn is_retry_of(&self, fingerprint: &[u8]) -> bool {
-        fingerprint == self.fingerprint || self.legacy_fingerprint.is_some_and(|l| fingerprint == l)
+        fingerprint == self.fingerprint || self.legacy_fingerprints.iter().any(|l| fingerprint == l)
     }
 }
 

@@ -51,6 +51,9 @@ pub struct NewFeedback {
     pub event_id: EventId,
     /// The decision redeemed, if any.
     pub decision_id: Option<String>,
+    /// When that decision was issued, ms: the event is refused if the user was erased
+    /// since, in the transaction that would store it.
+    pub issued_ms: Option<i64>,
     /// Context of the decision.
     pub context: Context,
     /// What the car did.
@@ -69,15 +72,15 @@ pub struct NewFeedback {
     pub received_at: Timestamp,
     /// Hash of the fields the client sent, to tell a retry from a conflict.
     pub fingerprint: [u8; 32],
-    /// The hash the same fields had before -0 was stored as 0, when they hold a zero: a
-    /// retry of an event stored then is a retry too.
-    pub legacy_fingerprint: Option<[u8; 32]>,
+    /// The hashes the same fields had before -0 was stored as 0, one for each signing of
+    /// their zeros: a retry of an event stored then is a retry too.
+    pub legacy_fingerprints: Vec<[u8; 32]>,
 }
 
 impl NewFeedback {
     /// Whether a stored event with `fingerprint` was sent with this event's fields.
     pub fn is_retry_of(&self, fingerprint: &[u8]) -> bool {
-        fingerprint == self.fingerprint || self.legacy_fingerprint.is_some_and(|l| fingerprint == l)
+        fingerprint == self.fingerprint || self.legacy_fingerprints.iter().any(|l| fingerprint == l)
     }
 }
 

@@ -57,6 +57,8 @@ pub enum Appended<T> {
     Duplicate(T),
     /// The event id (or decision) was used before with other fields.
     Conflict(String),
+    /// The event may not be stored: its decision was issued before the user was erased.
+    Refused(String),
 }
 
 /// Changes that the serving path must apply, reported after their transaction commits.

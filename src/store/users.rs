@@ -19,10 +19,9 @@ pub trait Users: Send + Sync {
         limit: u32,
     ) -> Result<Vec<UserSummaryRow>, StoreError>;
     /// Erases everything stored for the user; `false` when there was nothing. What it keeps
-    /// is a hash of the user id and the erasure time, for [`Users::erased_since`].
+    /// is a hash of the user id and the erasure time, so that feedback on a decision issued
+    /// before it is refused ([`crate::store::Appended::Refused`]).
     async fn erase_user(&self, user: &UserId) -> Result<bool, StoreError>;
-    /// Whether the user was erased at or after `since_ms` (and the note not yet forgotten).
-    async fn erased_since(&self, user: &UserId, since_ms: i64) -> Result<bool, StoreError>;
     /// Forgets the erasures before `before_ms`; how many.
     async fn forget_erasures(&self, before_ms: i64) -> Result<u64, StoreError>;
     /// Writes a user's events and published model directly; for benchmark fixtures and bulk

@@ -264,19 +264,56 @@ async fn apply_batch(
         })
         .collect();
     let jobs = batch.len() - run.len();
-    // With nothing after it, the feedback run's own script commits.
-    let committed = !run.is_empty() && jobs == 0;
-    let feedback = if run.is_empty() {
+    // Feedback that redeems a decision is checked against erasures inside the transaction
+    // (which then opens here rather than in the run's script); the rest is appended as one run.
+    let begun = run.iter().any(|f| f.issued_ms.is_some());
+    let refused = if begun {
         sqlx::query("BEGIN IMMEDIATE")
             .execute(&mut *conn)
             .await
             .during("beginning a write batch")?;
+        super::users::erased_since_issue(conn, &run)
+            .await
+            .during("checking erasures")?
+    } else {
+        vec![false; run.len()]
+    };
+    let kept: Vec<&NewFeedback> = run
+        .iter()
+        .zip(&refused)
+        .filter(|(_, refused)| !**refused)
+        .map(|(f, _)| *f)
+        .collect();
+    // With nothing after it, the feedback run's own script commits.
+    let committed = !kept.is_empty() && jobs == 0;
+    let appended = if kept.is_empty() {
+        if !begun {
+            sqlx::query("BEGIN IMMEDIATE")
+                .execute(&mut *conn)
+                .await
+                .during("beginning a write batch")?;
+        }
         Vec::new()
     } else {
-        append::append_run(conn, &run, committed)
+        append::append_run(conn, &kept, committed, begun)
             .await
             .during("appending feedback")?
     };
+    let mut appended = appended.into_iter();
+    let feedback = refused
+        .iter()
+        .map(|&refused| {
+            if refused {
+                Ok(Appended::Refused(
+                    "decision_id was issued before the user was erased".into(),
+                ))
+            } else {
+                appended
+                    .next()
+                    .ok_or_else(|| StoreError::corrupt("a feedback run answered too few events"))
+            }
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     let mut changes = Vec::with_capacity(jobs);
     for request in batch.iter_mut() {
         if let Request::Job(job) = request {

@@ -27,6 +27,7 @@ pub fn event(user: &str, id: &str, received_ms: i64) -> NewFeedback {
         user_id: UserId::parse(user).unwrap(),
         event_id: EventId::parse(id).unwrap(),
         decision_id: None,
+        issued_ms: None,
         context: Context::new([50.0, 30.0, 90.0]).unwrap(),
         action: Action::LaneKeep,
         reward: Reward::Agree,
@@ -36,7 +37,7 @@ pub fn event(user: &str, id: &str, received_ms: i64) -> NewFeedback {
         occurred_at: Timestamp::from_unix_ms(received_ms),
         received_at: Timestamp::from_unix_ms(received_ms),
         fingerprint: [id.len() as u8; 32],
-        legacy_fingerprint: None,
+        legacy_fingerprints: Vec::new(),
     }
 }
 

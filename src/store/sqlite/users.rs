@@ -12,6 +12,7 @@ use super::rows;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::store::error::During;
+use crate::store::feedback::NewFeedback;
 use crate::store::models::{ServedPolicy, VersionRow};
 use crate::store::users::{UserImport, UserSummaryRow};
 use crate::store::{Change, StoreError, Users};
@@ -70,6 +71,41 @@ pub(super) async fn ensure_user(
 /// What an erasure keeps of a user: the SHA-256 of the id.
 fn user_hash(user: &UserId) -> Vec<u8> {
     Sha256::digest(user.as_str().as_bytes()).to_vec()
+}
+
+/// Which events of `run` redeem a decision issued before their user was erased, read in the
+/// writer's open transaction, so no erasure can commit between the check and the append.
+pub(super) async fn erased_since_issue(
+    conn: &mut SqliteConnection,
+    run: &[&NewFeedback],
+) -> Result<Vec<bool>, StoreError> {
+    let checks: Vec<(usize, String, i64)> = run
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| {
+            let hex: String = user_hash(&f.user_id)
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            f.issued_ms.map(|issued| (i, hex, issued))
+        })
+        .collect();
+    let mut refused = vec![false; run.len()];
+    let rows: Vec<i64> = sqlx::query_scalar(
+        "SELECT json_extract(j.value, '$[0]') FROM json_each(?) j
+         WHERE EXISTS (SELECT 1 FROM erasures e
+                       WHERE e.user_hash = unhex(json_extract(j.value, '$[1]'))
+                         AND e.erased_ms >= json_extract(j.value, '$[2]'))",
+    )
+    .bind(rows::to_json(&checks))
+    .fetch_all(&mut *conn)
+    .await?;
+    for i in rows {
+        if let Some(slot) = usize::try_from(i).ok().and_then(|i| refused.get_mut(i)) {
+            *slot = true;
+        }
+    }
+    Ok(refused)
 }
 
 /// Erases a user: their `hmi` tokens are revoked, every row is deleted, and the erasure is
@@ -252,18 +288,6 @@ impl Users for SqliteStore {
 
     async fn import_user(&self, import: UserImport) -> Result<(), StoreError> {
         self.write(ImportUser(import)).await
-    }
-
-    async fn erased_since(&self, user: &UserId, since_ms: i64) -> Result<bool, StoreError> {
-        let found: Option<i64> = sqlx::query_scalar(
-            "SELECT 1 FROM erasures WHERE user_hash = ? AND erased_ms >= ? LIMIT 1",
-        )
-        .bind(user_hash(user))
-        .bind(since_ms)
-        .fetch_optional(&self.pool)
-        .await
-        .during("reading erasures")?;
-        Ok(found.is_some())
     }
 
     async fn forget_erasures(&self, before_ms: i64) -> Result<u64, StoreError> {

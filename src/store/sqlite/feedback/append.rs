@@ -39,8 +39,8 @@ fn stored(f: &NewFeedback) -> StoredFeedback {
     }
 }
 
-/// Opens the batch's transaction and appends `run` in order.
-/// With `last`, nothing else follows in the batch and the run's script commits.
+/// Opens the batch's transaction (unless `begun`: the caller opened it) and appends `run` in
+/// order. With `last`, nothing else follows in the batch and the run's script commits.
 /// On an error the transaction may be left open: the caller rolls it back. With `last`, an
 /// error telling refused events apart comes after the commit: the batch is answered 503 though
 /// stored, and a retry of any of its events is a duplicate, not a second copy.
@@ -48,8 +48,9 @@ pub async fn append_run(
     conn: &mut SqliteConnection,
     run: &[&NewFeedback],
     last: bool,
+    begun: bool,
 ) -> Result<Vec<Appended<StoredFeedback>>, StoreError> {
-    let added = write_run(conn, run, last).await?;
+    let added = write_run(conn, run, last, begun).await?;
     if added.count == run.len() {
         return Ok(run.iter().map(|f| Appended::Created(stored(f))).collect());
     }
@@ -113,6 +114,7 @@ async fn write_run(
     conn: &mut SqliteConnection,
     run: &[&NewFeedback],
     commit: bool,
+    begun: bool,
 ) -> Result<Added, StoreError> {
     let Some(first) = run.first() else {
         return Err(StoreError::corrupt("an empty feedback run"));
@@ -123,7 +125,7 @@ async fn write_run(
         .map(|f| f.user_id.as_str())
         .filter(|u| seen.insert(*u))
         .collect();
-    let mut sql = String::from("BEGIN IMMEDIATE;");
+    let mut sql = String::from(if begun { "" } else { "BEGIN IMMEDIATE;" });
     sql.push_str(CREATE_USERS_SQL);
     sql.push_str(RUN_START_SQL);
     for chunk in run.chunks(ROWS_PER_INSERT) {

@@ -9,7 +9,7 @@ use crate::domain::ids::UserId;
 use crate::store::feedback::{LogRead, NewFeedback, StoredFeedback};
 use crate::store::sqlite::connection::{MIGRATOR, direct_connection, options};
 use crate::store::sqlite::test_support::{event, query_plan, store_at, temp_store};
-use crate::store::{Appended, FeedbackLog, Models};
+use crate::store::{Appended, FeedbackLog, Models, Users};
 
 fn untrained(read: &LogRead) -> Vec<(i64, String, i64, i64)> {
     read.events
@@ -176,6 +176,7 @@ fn outcome(a: &Appended<StoredFeedback>) -> String {
         Appended::Created(f) => format!("created {}/{}", f.user_id, f.event_id),
         Appended::Duplicate(f) => format!("duplicate {}/{}", f.user_id, f.event_id),
         Appended::Conflict(why) => format!("conflict: {why}"),
+        Appended::Refused(why) => format!("refused: {why}"),
     }
 }
 
@@ -211,7 +212,9 @@ async fn a_feedback_run_appends_as_one_by_one_and_stores_only_new_events() {
         other_fields,
     ];
     let refs: Vec<&NewFeedback> = run.iter().collect();
-    let outcomes = append::append_run(&mut conn, &refs, true).await.unwrap();
+    let outcomes = append::append_run(&mut conn, &refs, true, false)
+        .await
+        .unwrap();
     // The last run of a batch committed: no transaction is left to commit.
     assert!(sqlx::query("COMMIT").execute(&mut conn).await.is_err());
     let got: Vec<String> = outcomes.iter().map(outcome).collect();
@@ -247,7 +250,9 @@ async fn a_feedback_run_appends_as_one_by_one_and_stores_only_new_events() {
         event("d", "e1", 60),
     ];
     let refs: Vec<&NewFeedback> = run.iter().collect();
-    let outcomes = append::append_run(&mut conn, &refs, false).await.unwrap();
+    let outcomes = append::append_run(&mut conn, &refs, false, false)
+        .await
+        .unwrap();
     sqlx::query("COMMIT").execute(&mut conn).await.unwrap();
     let got: Vec<String> = outcomes.iter().map(outcome).collect();
     assert_eq!(got, ["created c/e1", "duplicate a/e1", "created d/e1"]);
@@ -266,7 +271,9 @@ async fn a_feedback_run_appends_as_one_by_one_and_stores_only_new_events() {
     // A run whose events all go in is answered from the count alone.
     let run = [event("e", "e1", 70), event("c", "e2", 80)];
     let refs: Vec<&NewFeedback> = run.iter().collect();
-    let outcomes = append::append_run(&mut conn, &refs, true).await.unwrap();
+    let outcomes = append::append_run(&mut conn, &refs, true, false)
+        .await
+        .unwrap();
     let got: Vec<String> = outcomes.iter().map(outcome).collect();
     assert_eq!(got, ["created e/e1", "created c/e2"]);
     let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM feedback WHERE seq > 0")
@@ -291,4 +298,46 @@ async fn counting_a_run_reads_only_the_rows_it_added() {
         !plan.iter().any(|s| s.starts_with("SCAN feedback")),
         "{plan:#?}"
     );
+}
+
+/// Feedback on a decision issued before its user was erased is refused in the writer's
+/// transaction (so no erasure can slip between a check and the append); one issued after
+/// the erasure, or without a decision, is stored.
+#[tokio::test]
+async fn feedback_on_a_decision_issued_before_an_erasure_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, _writer) = temp_store(&dir).await;
+    store
+        .append_feedback(event("gone", "e1", 10))
+        .await
+        .unwrap();
+    let before = crate::domain::timestamp::Timestamp::unix_ms_now() - 1_000;
+    assert!(
+        store
+            .erase_user(&UserId::parse("gone").unwrap())
+            .await
+            .unwrap()
+    );
+    let after = crate::domain::timestamp::Timestamp::unix_ms_now() + 1_000;
+    let redeem = |id: &str, issued: i64| NewFeedback {
+        issued_ms: Some(issued),
+        ..event("gone", id, 20)
+    };
+    let refused = store.append_feedback(redeem("e2", before)).await.unwrap();
+    assert!(
+        matches!(refused, Appended::Refused(_)),
+        "{}",
+        outcome(&refused)
+    );
+    assert!(
+        store.users(None, 10).await.unwrap().is_empty(),
+        "not re-created"
+    );
+    let later = store.append_feedback(redeem("e3", after)).await.unwrap();
+    assert_eq!(outcome(&later), "created gone/e3");
+    let plain = store
+        .append_feedback(event("gone", "e4", 30))
+        .await
+        .unwrap();
+    assert_eq!(outcome(&plain), "created gone/e4");
 }
