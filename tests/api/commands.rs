@@ -3,6 +3,8 @@
 
 use std::process::{Command, Output};
 
+use crate::helpers::run_sql;
+
 fn tactician(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_tactician"))
         .args(args)
@@ -29,8 +31,8 @@ fn backup_and_token_refuse_a_missing_database_and_create_none() {
     assert!(!db.exists() && !copy.exists(), "nothing was created");
 }
 
-#[test]
-fn backup_and_token_refuse_a_database_of_other_migrations() {
+#[tokio::test]
+async fn backup_and_token_refuse_a_database_of_other_migrations() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("t.db");
     let url = format!("sqlite://{}", db.display());
@@ -45,19 +47,12 @@ fn backup_and_token_refuse_a_database_of_other_migrations() {
             .success()
     );
     // A migration this binary does not have, as a newer binary would leave.
-    let out = Command::new("python3")
-        .args([
-            "-c",
-            "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); c.execute(\"INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) VALUES (9999, 'future', 1, x'00', 0)\"); c.commit()",
-            db.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_sql(
+        &db,
+        "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time)
+         VALUES (9999, 'future', 1, x'00', 0)",
+    )
+    .await;
     for out in [
         tactician(&["token", "list", "--database-url", &url]),
         tactician(&[

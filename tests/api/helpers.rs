@@ -296,3 +296,16 @@ pub async fn create_token(app: &TestApp, admin: Option<&str>, body: Value) -> (S
         v["token"].as_str().unwrap().to_string(),
     )
 }
+
+/// Runs `sql` on the database file at `db` directly, as another program would: for data
+/// the API cannot write (an older release's rows, a newer one's migration).
+pub async fn run_sql(db: &Path, sql: &str) {
+    use sqlx::Connection;
+    let url = format!("sqlite://{}", db.display());
+    let mut conn = sqlx::SqliteConnection::connect(&url).await.unwrap();
+    sqlx::raw_sql(sqlx::AssertSqlSafe(sql.to_string()))
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    conn.close().await.unwrap();
+}

@@ -199,19 +199,12 @@ async fn a_user_of_dots_stored_before_the_rule_stays_readable_and_erasable() {
         .await;
     assert_eq!(status, StatusCode::CREATED);
     let (db, dir) = app.stop().await;
-    let out = std::process::Command::new("python3")
-        .args([
-            "-c",
-            "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); c.execute(\"INSERT INTO users (user_id, incarnation, created_at) VALUES ('...', 99, '2026-01-01T00:00:00.000Z')\"); c.commit()",
-            db.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::helpers::run_sql(
+        &db,
+        "INSERT INTO users (user_id, incarnation, created_at)
+         VALUES ('...', 99, '2026-01-01T00:00:00.000Z')",
+    )
+    .await;
     let app = crate::helpers::start(crate::helpers::test_settings(&db), db.clone()).await;
     let (status, users) = app.get("/v1/users").await;
     assert_eq!(status, StatusCode::OK, "{users}");
