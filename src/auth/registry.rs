@@ -135,7 +135,7 @@ impl TokenRegistry {
             return Ok(());
         }
         let tokens = store.list_tokens().await?;
-        let mut ever_held = !tokens.is_empty();
+        let held_now = !tokens.is_empty();
         let active: HashMap<String, Active> = tokens
             .into_iter()
             .filter(|t| t.revoked_at.is_none())
@@ -144,19 +144,17 @@ impl TokenRegistry {
                 (t.id.clone(), Active { id, record: t })
             })
             .collect();
-        let fresh = Snapshot {
-            version,
-            active,
-            ever_held,
-        };
         let mut snapshot = self.snapshot.write().unwrap_or_else(|p| p.into_inner());
         // Two refreshes can overlap (the background one and a handler's): the older read
         // must not replace the newer one, or a just-revoked token would pass again.
-        if fresh.version < snapshot.version {
+        if version < snapshot.version {
             return Ok(());
         }
-        ever_held |= snapshot.ever_held;
-        let fresh = Snapshot { ever_held, ..fresh };
+        let fresh = Snapshot {
+            version,
+            active,
+            ever_held: held_now || snapshot.ever_held,
+        };
         let (was, is) = (
             snapshot.open(self.anonymous_when_empty),
             fresh.open(self.anonymous_when_empty),

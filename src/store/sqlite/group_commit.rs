@@ -264,14 +264,18 @@ async fn apply_batch(
         })
         .collect();
     let jobs = batch.len() - run.len();
-    // Feedback that redeems a decision is checked against erasures inside the transaction
-    // (which then opens here rather than in the run's script); the rest is appended as one run.
-    let begun = run.iter().any(|f| f.issued_ms.is_some());
-    let refused = if begun {
+    // Feedback that redeems a decision is checked against erasures inside the transaction,
+    // which then opens here, as it does for a batch without feedback; otherwise the run's
+    // script opens it.
+    let check_erasures = run.iter().any(|f| f.issued_ms.is_some());
+    let begun = check_erasures || run.is_empty();
+    if begun {
         sqlx::query("BEGIN IMMEDIATE")
             .execute(&mut *conn)
             .await
             .during("beginning a write batch")?;
+    }
+    let refused = if check_erasures {
         super::users::erased_since_issue(conn, &run)
             .await
             .during("checking erasures")?
@@ -287,12 +291,6 @@ async fn apply_batch(
     // With nothing after it, the feedback run's own script commits.
     let committed = !kept.is_empty() && jobs == 0;
     let appended = if kept.is_empty() {
-        if !begun {
-            sqlx::query("BEGIN IMMEDIATE")
-                .execute(&mut *conn)
-                .await
-                .during("beginning a write batch")?;
-        }
         Vec::new()
     } else {
         append::append_run(conn, &kept, committed, begun)

@@ -83,11 +83,12 @@ pub(super) async fn erased_since_issue(
         .iter()
         .enumerate()
         .filter_map(|(i, f)| {
+            let issued = f.issued_ms?;
             let hex: String = user_hash(&f.user_id)
                 .iter()
                 .map(|b| format!("{b:02x}"))
                 .collect();
-            f.issued_ms.map(|issued| (i, hex, issued))
+            Some((i, hex, issued))
         })
         .collect();
     let mut refused = vec![false; run.len()];
