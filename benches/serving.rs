@@ -16,6 +16,7 @@ use tactician::domain::action::Action;
 use tactician::domain::context::Context;
 use tactician::domain::ids::UserId;
 use tactician::domain::policy_source::PolicySource;
+use tactician::learn::model::Model;
 use tactician::learn::network::Policy;
 use tactician::serving::cache::PolicyCache;
 use tactician::serving::decide::{Decision, PolicyRef, ScoresBody};
@@ -35,7 +36,13 @@ fn cache(users: &[UserId]) -> PolicyCache {
     for (i, user) in users.iter().enumerate() {
         params[0] = i as f64 * 1e-6;
         let policy = Policy::from_slice(&params).unwrap();
-        cache.load(user, ServedPolicy { version: 1, policy });
+        cache.load(
+            user,
+            ServedPolicy {
+                version: 1,
+                policy: Model::Paper(policy),
+            },
+        );
     }
     cache.mark_warm();
     cache

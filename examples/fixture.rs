@@ -13,6 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use tactician::domain::ids::{EventId, UserId};
 use tactician::domain::timestamp::Timestamp;
 use tactician::learn::hyperparams::Hyperparams;
+use tactician::learn::model::Model;
 use tactician::learn::split::split_feedback;
 use tactician::learn::trainer::train;
 use tactician::sim::subjects::{PANEL, run_protocol};
@@ -31,7 +32,7 @@ fn user(i: u64, events: usize, hp: &tactician::learn::hyperparams::ValidHyperpar
     let (training, validation) = split_feedback(kept, 0.2);
     let model = train(&training, &validation, hp, i)
         .ok()
-        .map(|t| (t.policy, t.report));
+        .map(|t| (Model::Paper(t.policy), t.report));
     UserImport {
         user_id: UserId::parse(&format!("user-{i}")).expect("valid id"),
         feedback: kept

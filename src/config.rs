@@ -8,6 +8,8 @@ use clap::{Args, ValueEnum};
 
 use crate::learn::gate::GateSettings;
 use crate::learn::hyperparams::{HyperparamError, Hyperparams};
+use crate::learn::learner::{LearnerName, parse_learners};
+use crate::learn::selection::{SelectionMethod, SelectionSettings};
 use crate::worker::{RetrainTiming, WorkerSettings};
 
 /// Which parts of the service this process runs.
@@ -63,7 +65,18 @@ pub struct ServeArgs {
     #[arg(long, env = "TACTICIAN_MIN_VALIDATION_ACCURACY", default_value_t = 0.7)]
     pub min_validation_accuracy: f64,
 
-    /// Share of each user's feedback held out for validation.
+    /// Candidate learners: a comma list of `paper`, `additive`, `grid`, or `all`.
+    #[arg(long, env = "TACTICIAN_LEARNERS", default_value = "all", value_parser = learner_list)]
+    pub learners: LearnerList,
+    /// How candidates are scored: `cv` (K-fold cross-validation) or `split` (the paper's
+    /// hash split).
+    #[arg(long, env = "TACTICIAN_MODEL_SELECTION", default_value = "cv", value_parser = selection_method)]
+    pub model_selection: SelectionMethod,
+    /// Folds of the cross-validation (at least 2).
+    #[arg(long, env = "TACTICIAN_CV_FOLDS", default_value_t = 5)]
+    pub cv_folds: u32,
+    /// Share of each user's feedback held out by the hash split: the validation set under
+    /// `split`, the paper trainer's stop-rule set under `cv`.
     #[arg(long, env = "TACTICIAN_VALIDATION_FRACTION", default_value_t = 0.2)]
     pub validation_fraction: f64,
     /// Gradient-ascent learning rate.
@@ -242,14 +255,27 @@ impl ServeArgs {
                 value: self.validation_fraction,
             });
         }
+        if self.cv_folds < 2 {
+            return Err(HyperparamError {
+                name: "cv_folds",
+                rule: "must be at least 2",
+                value: f64::from(self.cv_folds),
+            });
+        }
+        let selection = SelectionSettings {
+            learners: self.learners.0.clone(),
+            method: self.model_selection,
+            folds: self.cv_folds,
+            validation_fraction: self.validation_fraction,
+            hyperparams,
+        };
         Ok(WorkerSettings {
             timing: RetrainTiming {
                 debounce_ms: millis(self.retrain_debounce_ms),
                 max_delay_ms: millis(self.retrain_max_delay_ms),
             },
             gate: self.gate(),
-            hyperparams,
-            validation_fraction: self.validation_fraction,
+            selection,
             seed: self.training_seed,
             training_threads: self.training_threads.max(1),
             // Only where training shares the machine's CPUs with request threads.
@@ -264,6 +290,18 @@ impl ServeArgs {
             poll_interval: Duration::from_secs(1),
         })
     }
+}
+
+/// The candidate learners of `--learners`, at least one.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LearnerList(pub Vec<LearnerName>);
+
+fn learner_list(text: &str) -> Result<LearnerList, String> {
+    parse_learners(text).map(LearnerList)
+}
+
+fn selection_method(text: &str) -> Result<SelectionMethod, String> {
+    text.parse()
 }
 
 /// A setting in ms as the store's and worker's clocks count (i64), saturating: an absurdly

@@ -15,7 +15,7 @@ use super::state::AppState;
 use crate::domain::ids::UserId;
 use crate::learn::Demonstration;
 use crate::learn::evaluation::{cross_matrix, customized_means, test_accuracy};
-use crate::learn::network::Policy;
+use crate::learn::model::Model;
 
 /// Most users in one evaluation.
 pub const MAX_USERS: usize = 200;
@@ -153,11 +153,11 @@ pub async fn evaluation(
 
 fn compute(
     demos: &[(UserId, Vec<Demonstration>)],
-    models: &[Option<Policy>],
-    population: Option<&Policy>,
+    models: &[Option<Model>],
+    population: Option<&Model>,
 ) -> Evaluation {
     let tests: Vec<&[Demonstration]> = demos.iter().map(|(_, d)| d.as_slice()).collect();
-    let refs: Vec<Option<&Policy>> = models.iter().map(Option::as_ref).collect();
+    let refs: Vec<Option<&Model>> = models.iter().map(Option::as_ref).collect();
     let matrix = cross_matrix(&tests, &refs);
     let (customized_mean, non_customized_mean) = customized_means(&matrix);
     Evaluation {

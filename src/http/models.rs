@@ -14,6 +14,8 @@ use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::Verdict;
+use crate::learn::learner::LearnerName;
+use crate::learn::selection::{CandidateScore, SelectionMethod};
 use crate::learn::trainer::{CurvePoint, StopReason};
 use crate::store::models::{GateState, VersionRow};
 use crate::store::population::PopulationVersion;
@@ -48,7 +50,8 @@ pub struct GateView {
 pub struct Accuracy {
     /// On its training set, against implied true actions.
     pub train: Option<f64>,
-    /// On its validation set.
+    /// Held out: cross-validated under `cv` selection, on the hash split's validation side
+    /// under `split`.
     pub validation: Option<f64>,
     /// On the user's current demonstrations.
     pub test: Option<f64>,
@@ -57,12 +60,21 @@ pub struct Accuracy {
 /// How a model was trained.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct TrainingView {
-    /// Steps taken.
+    /// The learner that won model selection (`paper` for models from before the choice).
+    pub learner: LearnerName,
+    /// How it was chosen: `cv` (cross-validation, then refit on all the data) or `split`
+    /// (the paper's hash split).
+    pub selection: SelectionMethod,
+    /// Every candidate scored, with its held-out accuracy; empty for a model trained before
+    /// there was a choice.
+    pub candidates: Vec<CandidateScore>,
+    /// Steps taken: gradient steps for `paper`, Newton steps for a logistic learner.
     pub steps: u32,
     /// Why it stopped.
     pub stop_reason: StopReason,
-    /// At most 100 points.
-    pub curve: Vec<CurvePoint>,
+    /// The learning curve of the (re)fit, at most 100 points; null for a learner without
+    /// one (the logistic learners converge in a few Newton steps).
+    pub curve: Option<Vec<CurvePoint>>,
 }
 
 /// `GET /v1/users/{user_id}/model`.
@@ -174,9 +186,12 @@ pub(super) fn accuracy_of(v: Option<&VersionRow>, demos: &[Demonstration]) -> Ac
 
 fn training_view(report: &crate::learn::trainer::TrainingReport) -> TrainingView {
     TrainingView {
+        learner: report.learner,
+        selection: report.selection,
+        candidates: report.candidates.clone(),
         steps: report.steps,
         stop_reason: report.stop_reason,
-        curve: report.curve.clone(),
+        curve: (report.learner == LearnerName::Paper).then(|| report.curve.clone()),
     }
 }
 

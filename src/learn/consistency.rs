@@ -55,6 +55,7 @@ mod tests {
             context: Context::new(ctx).unwrap(),
             action,
             reward,
+            propensity: None,
         }
     }
 

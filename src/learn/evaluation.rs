@@ -1,10 +1,10 @@
 //! Accuracy of a policy on a user's data, and the paper's TABLE III across users.
 
-use super::network::Policy;
+use super::model::Model;
 use super::{Demonstration, Feedback};
 
 /// Share of `feedback` whose implied true action the policy decides; `None` when empty.
-pub fn feedback_accuracy(policy: &Policy, feedback: &[Feedback]) -> Option<f64> {
+pub fn feedback_accuracy(policy: &Model, feedback: &[Feedback]) -> Option<f64> {
     share(
         feedback
             .iter()
@@ -13,7 +13,7 @@ pub fn feedback_accuracy(policy: &Policy, feedback: &[Feedback]) -> Option<f64> 
 }
 
 /// Share of `demonstrations` whose designated action the policy decides; `None` when empty.
-pub fn test_accuracy(policy: &Policy, demonstrations: &[Demonstration]) -> Option<f64> {
+pub fn test_accuracy(policy: &Model, demonstrations: &[Demonstration]) -> Option<f64> {
     share(
         demonstrations
             .iter()
@@ -34,7 +34,7 @@ fn share(hits: impl Iterator<Item = bool>) -> Option<f64> {
 /// test set i is empty.
 pub fn cross_matrix(
     test_sets: &[&[Demonstration]],
-    models: &[Option<&Policy>],
+    models: &[Option<&Model>],
 ) -> Vec<Vec<Option<f64>>> {
     test_sets
         .iter()
@@ -76,10 +76,11 @@ mod tests {
     use crate::domain::action::{Action, Reward};
     use crate::domain::context::Context;
 
-    fn constant(action: Action) -> Policy {
+    fn constant(action: Action) -> Model {
+        use crate::learn::network::Policy;
         let mut values = [0.0; Policy::PARAMS];
         values[Policy::PARAMS - 2 + action.index()] = 1.0;
-        Policy::from_slice(&values).unwrap()
+        Model::Paper(Policy::from_slice(&values).unwrap())
     }
 
     fn demo(front: f64, action: Action) -> Demonstration {
@@ -98,21 +99,25 @@ mod tests {
                 context: ctx,
                 action: Action::LaneKeep,
                 reward: Reward::Agree,
+                propensity: None,
             },
             Feedback {
                 context: ctx,
                 action: Action::LaneChange,
                 reward: Reward::Disagree,
+                propensity: None,
             },
             Feedback {
                 context: ctx,
                 action: Action::LaneChange,
                 reward: Reward::Agree,
+                propensity: None,
             },
             Feedback {
                 context: ctx,
                 action: Action::LaneKeep,
                 reward: Reward::Disagree,
+                propensity: None,
             },
         ];
         assert_eq!(feedback_accuracy(&keep, &fb), Some(0.5));

@@ -6,7 +6,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::consistency::Consistency;
-use super::trainer::{TrainError, Trained};
+use super::learner::{Fitted, LearnerName};
+use super::selection::SelectionMethod;
+use super::trainer::TrainError;
 
 /// The gate's thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -52,7 +54,7 @@ pub struct GateOutcome {
     /// One line per evaluated step, in order; the last one explains a failure.
     pub reasons: Vec<String>,
     /// The trained candidate (present after step 3 ran, passing or not).
-    pub candidate: Option<Trained>,
+    pub candidate: Option<Fitted>,
     /// Whether steps 1–2 passed: enough data, consistent enough to train on.
     pub consistent: bool,
 }
@@ -62,7 +64,7 @@ pub fn evaluate(
     feedback_events: u64,
     consistency: Consistency,
     settings: &GateSettings,
-    train: impl FnOnce() -> Result<Trained, TrainError>,
+    train: impl FnOnce() -> Result<Fitted, TrainError>,
 ) -> GateOutcome {
     let mut reasons = Vec::with_capacity(3);
     let stop = |verdict, reasons| GateOutcome {
@@ -102,12 +104,13 @@ pub fn evaluate(
     }
 }
 
-/// Step 3 alone: a trained candidate passes when its validation accuracy reaches the floor.
-/// The population model, which has no consistency of its own, is judged by this step only.
+/// Step 3 alone: a trained candidate passes when its validation accuracy (cross-validated
+/// under `cv` selection) reaches the floor. The population model, which has no consistency
+/// of its own, is judged by this step only.
 pub fn judge_candidate(
-    trained: Result<Trained, TrainError>,
+    trained: Result<Fitted, TrainError>,
     settings: &GateSettings,
-) -> (Verdict, String, Option<Trained>) {
+) -> (Verdict, String, Option<Fitted>) {
     match trained {
         Err(e) => (
             Verdict::Gated,
@@ -115,10 +118,19 @@ pub fn judge_candidate(
             None,
         ),
         Ok(candidate) => {
-            let accuracy = candidate.report.validation_accuracy;
+            let report = &candidate.report;
+            let accuracy = report.validation_accuracy;
             let passed = accuracy >= settings.min_validation_accuracy;
+            // The paper's wording for the paper's method.
+            let measure = match (report.selection, report.learner) {
+                (SelectionMethod::Cv, learner) => {
+                    format!("{learner} cross-validated accuracy")
+                }
+                (_, LearnerName::Paper) => "validation accuracy".to_string(),
+                (_, learner) => format!("{learner} validation accuracy"),
+            };
             let reason = format!(
-                "candidate validation accuracy {accuracy:.3} {} min_validation_accuracy {}",
+                "candidate {measure} {accuracy:.3} {} min_validation_accuracy {}",
                 if passed { ">=" } else { "<" },
                 settings.min_validation_accuracy
             );
@@ -135,13 +147,14 @@ pub fn judge_candidate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learn::model::Model;
     use crate::learn::network::Policy;
     use crate::learn::trainer::{StopReason, TrainingReport};
     use std::cell::Cell;
 
-    fn candidate(validation_accuracy: f64) -> Result<Trained, TrainError> {
-        Ok(Trained {
-            policy: Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap(),
+    fn candidate(validation_accuracy: f64) -> Result<Fitted, TrainError> {
+        Ok(Fitted {
+            model: Model::Paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
             report: TrainingReport {
                 steps: 1000,
                 stop_reason: StopReason::Converged,
@@ -149,6 +162,9 @@ mod tests {
                 train_accuracy: validation_accuracy,
                 validation_accuracy,
                 objective: 1.0,
+                learner: LearnerName::Paper,
+                selection: SelectionMethod::Split,
+                candidates: Vec::new(),
             },
         })
     }

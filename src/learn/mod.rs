@@ -1,6 +1,9 @@
 //! The learning core: plain synchronous Rust with no I/O.
 //!
+//! - [`learner`]: the learner interface and its implementations; [`model`]: what they train.
 //! - [`network`]: the paper's policy network, its forward pass and gradient.
+//! - [`features`], [`logistic`]: the logistic learners' feature bases and Newton fit.
+//! - [`selection`]: choosing a learner per user by cross-validation.
 //! - [`trainer`]: gradient ascent on J(θ) with the paper's stop rule; [`hyperparams`]: its
 //!   settings, checked once.
 //! - [`split`]: the stable, hash-based validation split.
@@ -10,11 +13,16 @@
 
 pub mod consistency;
 pub mod evaluation;
+pub mod features;
 pub mod gate;
 pub mod hyperparams;
+pub mod learner;
+pub mod logistic;
+pub mod model;
 pub mod network;
 #[cfg(test)]
 mod properties;
+pub mod selection;
 pub mod split;
 pub mod trainer;
 
@@ -30,6 +38,10 @@ pub struct Feedback {
     pub action: Action,
     /// The user's answer.
     pub reward: Reward,
+    /// The logging policy's probability of `action`, when known: from the decision the
+    /// feedback redeems. Unknown for feedback given as context and action, and for events
+    /// stored before propensities were kept.
+    pub propensity: Option<f64>,
 }
 
 impl Feedback {

@@ -27,6 +27,7 @@ fn feedback() -> impl Strategy<Value = Feedback> {
         } else {
             Reward::Disagree
         },
+        propensity: None,
     })
 }
 

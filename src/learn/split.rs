@@ -10,11 +10,15 @@ use super::Feedback;
 /// The first 8 bytes of SHA-256(identity), read as a fraction of 2⁶⁴, are compared with
 /// `fraction`: stable across builds, platforms and releases, unlike `std`'s hashers.
 pub fn is_validation(identity: &[u8], fraction: f64) -> bool {
+    position(identity) < fraction
+}
+
+/// Where an identity falls in [0, 1): the first 8 bytes of its SHA-256 as a fraction of 2⁶⁴.
+pub fn position(identity: &[u8]) -> f64 {
     let digest = Sha256::digest(identity);
     let mut head = [0u8; 8];
     head.copy_from_slice(&digest[..8]);
-    let position = u64::from_be_bytes(head) as f64 / 18_446_744_073_709_551_616.0;
-    position < fraction
+    u64::from_be_bytes(head) as f64 / 18_446_744_073_709_551_616.0
 }
 
 /// Splits identified feedback into (training, validation) by [`is_validation`] on each
@@ -78,6 +82,7 @@ mod tests {
                         context,
                         action: Action::LaneKeep,
                         reward: Reward::Agree,
+                        propensity: None,
                     },
                 )
             })

@@ -15,7 +15,9 @@ use serde::{Deserialize, Serialize};
 
 use super::Feedback;
 use super::hyperparams::{Regularization, ValidHyperparams};
+use super::learner::LearnerName;
 use super::network::{Policy, Sample};
+use super::selection::{CandidateScore, SelectionMethod};
 use crate::domain::action::Action;
 use crate::domain::context::N_FEATURES;
 
@@ -53,8 +55,19 @@ pub struct TrainingReport {
     pub train_accuracy: f64,
     /// Final validation accuracy.
     pub validation_accuracy: f64,
-    /// Final J(θ) over the whole training set, ρ included.
+    /// Final J(θ) over the whole training set, ρ included; for a logistic learner, minus its
+    /// penalised loss per event.
     pub objective: f64,
+    /// The learner that made the model (`paper` in rows stored before there were others).
+    #[serde(default)]
+    pub learner: LearnerName,
+    /// How the learner was chosen and the accuracy measured; `split` for a model trained
+    /// before there was a choice.
+    #[serde(default)]
+    pub selection: SelectionMethod,
+    /// Every candidate selection scored.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub candidates: Vec<CandidateScore>,
 }
 
 /// A candidate model and how it was trained.
@@ -75,6 +88,12 @@ pub enum TrainError {
     /// No validation examples after the split, so accuracy cannot be judged.
     #[error("the validation set is empty")]
     EmptyValidationSet,
+    /// The optimisation ended on non-finite parameters.
+    #[error("training diverged")]
+    Diverged,
+    /// Every candidate learner failed to train.
+    #[error("no candidate learner could be trained")]
+    NoCandidate,
 }
 
 /// Inputs and implied true actions, prepared once per run.
@@ -280,6 +299,9 @@ pub fn train(
             train_accuracy,
             validation_accuracy,
             objective: rho + policy.objective(&samples),
+            learner: LearnerName::Paper,
+            selection: SelectionMethod::Split,
+            candidates: Vec::new(),
         },
         policy,
     })

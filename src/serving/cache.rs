@@ -16,7 +16,7 @@ use crate::store::models::ServedPolicy;
 use crate::store::{Change, ChangeSink};
 
 /// What the cache knows about a user's personal model.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 #[expect(
     clippy::large_enum_variant,
     reason = "a short-lived copy out of the lock"
@@ -114,7 +114,7 @@ impl PolicyCache {
         let key = self.key(user);
         let users = self.shard(key).read().unwrap_or_else(|p| p.into_inner());
         match users.get(&key) {
-            Some(p) => Lookup::Hit(*p),
+            Some(p) => Lookup::Hit(p.clone()),
             None if self.warm.load(Ordering::Acquire) => Lookup::Absent,
             None => Lookup::Unknown,
         }
@@ -122,7 +122,10 @@ impl PolicyCache {
 
     /// The population model, if one is published.
     pub fn population(&self) -> Option<ServedPolicy> {
-        *self.population.read().unwrap_or_else(|p| p.into_inner())
+        self.population
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 
     /// Stores a model read from the store, unless a newer one or an erasure came first.
@@ -207,9 +210,9 @@ impl ChangeSink for PolicyCache {
                     .write()
                     .unwrap_or_else(|p| p.into_inner())
                     .remove(user_id);
-                self.load(user_id, *policy);
+                self.load(user_id, policy.clone());
             }
-            Change::PopulationPublished(policy) => self.load_population(*policy),
+            Change::PopulationPublished(policy) => self.load_population(policy.clone()),
             Change::Erased(user_id) => {
                 if !self.is_warm() {
                     self.tombstones
@@ -232,12 +235,13 @@ impl ChangeSink for PolicyCache {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learn::model::Model;
     use crate::learn::network::Policy;
 
     fn served(version: i64) -> ServedPolicy {
         ServedPolicy {
             version,
-            policy: Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap(),
+            policy: Model::Paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
         }
     }
 

@@ -154,8 +154,8 @@ impl Decider {
             Lookup::Absent => None,
             Lookup::Unknown => {
                 let loaded = self.store.active_policy(user).await?;
-                if let Some(p) = loaded {
-                    self.cache.load(user, p);
+                if let Some(p) = &loaded {
+                    self.cache.load(user, p.clone());
                 }
                 loaded
             }
@@ -176,15 +176,16 @@ impl Decider {
     ) -> Result<Decision, StoreError> {
         let served = self.policy_for(user).await?;
         let nonce = mix(self.nonces.take());
-        let scores: Option<Scores> = served.map(|(_, p)| p.policy.scores(&context));
-        let policy_action = scores.map_or(Action::LaneKeep, |s| s.decision());
+        let evaluated = served.as_ref().map(|(_, p)| p.policy.evaluate(&context));
+        let scores: Option<Scores> = evaluated.map(|(_, s)| s);
+        let policy_action = evaluated.map_or(Action::LaneKeep, |(a, _)| a);
         let action = if explore {
             explored_arm(nonce)
         } else {
             policy_action
         };
-        let (source, model_version) = match served {
-            Some((source, p)) => (source, Some(p.version)),
+        let (source, model_version) = match &served {
+            Some((source, p)) => (*source, Some(p.version)),
             None => (PolicySource::Default, None),
         };
         let claims = DecisionClaims {

@@ -17,9 +17,8 @@ use crate::learn::consistency::consistency;
 use crate::learn::evaluation::{cross_matrix, customized_means};
 use crate::learn::gate::{GateSettings, Verdict, evaluate};
 use crate::learn::hyperparams::ValidHyperparams;
-use crate::learn::network::Policy;
-use crate::learn::split::split_feedback;
-use crate::learn::trainer::train;
+use crate::learn::model::Model;
+use crate::learn::selection::{SelectionSettings, select};
 
 /// What to replay.
 #[derive(Debug, Clone)]
@@ -30,12 +29,10 @@ pub struct Experiment {
     pub seed_base: u64,
     /// The subjects.
     pub subjects: Vec<Subject>,
-    /// Trainer settings.
-    pub hyperparams: ValidHyperparams,
+    /// Learners and how they are chosen, with the trainer's settings.
+    pub selection: SelectionSettings,
     /// Gate settings.
     pub gate: GateSettings,
-    /// Share of feedback held out for validation.
-    pub validation_fraction: f64,
 }
 
 impl Experiment {
@@ -45,9 +42,8 @@ impl Experiment {
             seeds,
             seed_base,
             subjects: PANEL.to_vec(),
-            hyperparams,
+            selection: SelectionSettings::paper(hyperparams, 0.2),
             gate: GateSettings::default(),
-            validation_fraction: 0.2,
         }
     }
 }
@@ -110,7 +106,7 @@ pub struct Report {
 /// One subject in one seed.
 struct Outcome {
     ratio: Option<f64>,
-    model: Option<Policy>,
+    model: Option<Model>,
     test_set: Vec<Demonstration>,
 }
 
@@ -130,20 +126,14 @@ fn run_subject(exp: &Experiment, seed: u64, index: usize) -> Outcome {
     let Session { feedback, test_set } = run_protocol(subject, &mut rng);
     let counts = consistency(feedback.iter().map(|(_, f)| f));
     let outcome = evaluate(feedback.len() as u64, counts, &exp.gate, || {
-        let (training, validation) = split_feedback(&feedback, exp.validation_fraction);
-        train(
-            &training,
-            &validation,
-            &exp.hyperparams,
-            derive(seed, index, 1),
-        )
+        select(&feedback, &exp.selection, derive(seed, index, 1))
     });
     Outcome {
         ratio: counts.ratio(),
         model: (outcome.verdict == Verdict::Passed)
             .then_some(outcome.candidate)
             .flatten()
-            .map(|c| c.policy),
+            .map(|c| c.model),
         test_set,
     }
 }
@@ -212,7 +202,7 @@ fn summarise(exp: &Experiment, per_seed: &[Vec<Outcome>]) -> Report {
     for outcomes in per_seed {
         let tests: Vec<&[Demonstration]> =
             kept.iter().map(|&i| &outcomes[i].test_set[..]).collect();
-        let models: Vec<Option<&Policy>> =
+        let models: Vec<Option<&Model>> =
             kept.iter().map(|&i| outcomes[i].model.as_ref()).collect();
         let matrix = cross_matrix(&tests, &models);
         for (row, values) in matrix.iter().enumerate() {

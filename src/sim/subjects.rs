@@ -170,6 +170,7 @@ pub fn run_protocol<R: Rng + ?Sized>(subject: &Subject, rng: &mut R) -> Session 
                     context,
                     action,
                     reward,
+                    propensity: None,
                 },
             )
         })

@@ -9,7 +9,7 @@ use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
 use crate::learn::gate::Verdict;
-use crate::learn::network::Policy;
+use crate::learn::model::Model;
 use crate::learn::trainer::TrainingReport;
 
 /// Recording gate runs and reading users' models.
@@ -39,12 +39,12 @@ pub trait Models: Send + Sync {
 }
 
 /// A published model as the decision path serves it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ServedPolicy {
     /// Model version.
     pub version: i64,
     /// Its parameters.
-    pub policy: Policy,
+    pub policy: Model,
 }
 
 /// A gate run to record.
@@ -63,7 +63,7 @@ pub struct GateRecord {
     /// Reasons per evaluated step.
     pub reasons: Vec<String>,
     /// The trained candidate, when step 3 ran.
-    pub candidate: Option<(Policy, TrainingReport)>,
+    pub candidate: Option<(Model, TrainingReport)>,
     /// When the gate ran.
     pub evaluated_at: Timestamp,
 }
@@ -100,7 +100,7 @@ pub struct VersionRow {
     /// Their consistency ratio.
     pub consistency_ratio: Option<f64>,
     /// The parameters.
-    pub policy: Policy,
+    pub policy: Model,
     /// How it was trained.
     pub report: TrainingReport,
 }

@@ -8,7 +8,7 @@ use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
 use crate::learn::gate::Verdict;
-use crate::learn::network::Policy;
+use crate::learn::model::Model;
 use crate::learn::trainer::TrainingReport;
 
 /// The population model's inputs and versions.
@@ -54,7 +54,7 @@ pub struct PopulationRecord {
     /// Reasons.
     pub reasons: Vec<String>,
     /// The candidate.
-    pub policy: Policy,
+    pub policy: Model,
     /// How it was trained.
     pub report: TrainingReport,
     /// When.
@@ -79,7 +79,7 @@ pub struct PopulationVersion {
     /// Reasons.
     pub reasons: Vec<String>,
     /// Parameters.
-    pub policy: Policy,
+    pub policy: Model,
     /// How it was trained.
     pub report: TrainingReport,
     /// When.

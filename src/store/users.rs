@@ -6,7 +6,7 @@ use super::StoreError;
 use super::models::{GateState, VersionRow};
 use crate::domain::ids::{EventId, UserId};
 use crate::domain::timestamp::Timestamp;
-use crate::learn::network::Policy;
+use crate::learn::model::Model;
 use crate::learn::trainer::TrainingReport;
 
 /// Listing, erasing and importing users.
@@ -51,7 +51,7 @@ pub struct UserImport {
     /// Feedback events: event id and trial, in order.
     pub feedback: Vec<(EventId, crate::learn::Feedback)>,
     /// The model to publish as version 1, with its report.
-    pub model: Option<(Policy, TrainingReport)>,
+    pub model: Option<(Model, TrainingReport)>,
     /// When.
     pub at: Timestamp,
 }

@@ -8,8 +8,7 @@ use sha2::{Digest, Sha256};
 use super::{Step, Worker};
 use crate::domain::timestamp::Timestamp;
 use crate::learn::gate::judge_candidate;
-use crate::learn::split::split_feedback;
-use crate::learn::trainer::train;
+use crate::learn::selection::select;
 use crate::store::StoreError;
 use crate::store::population::{PopulationInput, PopulationRecord};
 
@@ -153,8 +152,7 @@ impl Worker {
         let trained = self
             .pool
             .run(move || {
-                let (training, validation) = split_feedback(&events, settings.validation_fraction);
-                let result = train(&training, &validation, &settings.hyperparams, settings.seed);
+                let result = select(&events, &settings.selection, settings.seed);
                 (events.len(), judge_candidate(result, &settings.gate))
             })
             .await;
@@ -186,7 +184,7 @@ impl Worker {
                 ),
                 reason,
             ],
-            policy: candidate.policy,
+            policy: candidate.model,
             report: candidate.report,
             trained_at: Timestamp::now(),
         };

@@ -9,8 +9,7 @@ use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
 use crate::learn::consistency::consistency;
 use crate::learn::gate::evaluate;
-use crate::learn::split::split_feedback;
-use crate::learn::trainer::train;
+use crate::learn::selection::select;
 use crate::store::StoreError;
 use crate::store::feedback::RetrainJob;
 use crate::store::models::{GateRecord, GateRecorded};
@@ -113,9 +112,7 @@ impl Worker {
                 let feedback: Vec<Feedback> = data.iter().map(|(_, f)| *f).collect();
                 let counts = consistency(&feedback);
                 let outcome = evaluate(feedback.len() as u64, counts, &settings.gate, || {
-                    let (training, validation) =
-                        split_feedback(&data, settings.validation_fraction);
-                    train(&training, &validation, &settings.hyperparams, seed)
+                    select(&data, &settings.selection, seed)
                 });
                 (feedback.len(), counts, outcome)
             })
@@ -144,7 +141,7 @@ impl Worker {
             contributes,
             verdict,
             reasons: outcome.reasons,
-            candidate: outcome.candidate.map(|c| (c.policy, c.report)),
+            candidate: outcome.candidate.map(|c| (c.model, c.report)),
             evaluated_at: Timestamp::now(),
         };
         let steps = record.candidate.as_ref().map_or(0, |(_, r)| r.steps);

@@ -3,7 +3,7 @@
 use std::time::Duration;
 
 use crate::learn::gate::GateSettings;
-use crate::learn::hyperparams::ValidHyperparams;
+use crate::learn::selection::SelectionSettings;
 
 /// The worker's settings.
 #[derive(Debug, Clone)]
@@ -12,10 +12,8 @@ pub struct WorkerSettings {
     pub timing: RetrainTiming,
     /// Gate thresholds.
     pub gate: GateSettings,
-    /// Trainer settings.
-    pub hyperparams: ValidHyperparams,
-    /// Share of feedback held out for validation.
-    pub validation_fraction: f64,
+    /// Model selection: the candidate learners, how they are scored, the trainer's settings.
+    pub selection: SelectionSettings,
     /// Base seed of every training.
     pub seed: u64,
     /// Concurrent trainings.

@@ -30,6 +30,7 @@ fn noiseless() -> Vec<(String, Feedback)> {
                     context,
                     action,
                     reward,
+                    propensity: None,
                 }
             })
         })

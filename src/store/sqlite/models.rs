@@ -57,8 +57,8 @@ impl WriteJob for RecordGate {
             version = Some(v);
             sqlx::query(
                 "INSERT INTO model_versions (user_id, version, trained_at, published, verdict, reasons,
-                     feedback_events, consistency_ratio, policy, report)
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                     feedback_events, consistency_ratio, learner, policy, report)
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             )
             .bind(user)
             .bind(v)
@@ -68,6 +68,7 @@ impl WriteJob for RecordGate {
             .bind(rows::to_json(&r.reasons))
             .bind(r.feedback_events)
             .bind(r.consistency_ratio)
+            .bind(policy.learner().as_str())
             .bind(rows::to_json(policy))
             .bind(rows::to_json(report))
             .execute(&mut *conn)
@@ -77,7 +78,7 @@ impl WriteJob for RecordGate {
                     user_id: r.job.user_id.clone(),
                     policy: ServedPolicy {
                         version: v,
-                        policy: *policy,
+                        policy: policy.clone(),
                     },
                 });
             }

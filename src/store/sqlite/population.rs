@@ -32,9 +32,9 @@ impl WriteJob for RecordPopulation {
         let contributors: Vec<&str> = r.contributors.iter().map(UserId::as_str).collect();
         let version: i64 = sqlx::query(
             "INSERT INTO population_versions (version, trained_at, published, verdict, reasons,
-                 contributors, fingerprint, feedback_events, policy, report)
+                 contributors, fingerprint, feedback_events, learner, policy, report)
              VALUES ((SELECT COALESCE(MAX(version), 0) + 1 FROM population_versions),
-                     ?, ?, ?, ?, ?, ?, ?, ?, ?)
+                     ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
              RETURNING version",
         )
         .bind(r.trained_at.to_rfc3339())
@@ -44,6 +44,7 @@ impl WriteJob for RecordPopulation {
         .bind(rows::to_json(&contributors))
         .bind(&r.fingerprint[..])
         .bind(r.feedback_events)
+        .bind(r.policy.learner().as_str())
         .bind(rows::to_json(&r.policy))
         .bind(rows::to_json(&r.report))
         .fetch_one(&mut *conn)
@@ -60,7 +61,7 @@ impl WriteJob for RecordPopulation {
         let changes = if passed {
             vec![Change::PopulationPublished(ServedPolicy {
                 version,
-                policy: r.policy,
+                policy: r.policy.clone(),
             })]
         } else {
             Vec::new()
@@ -101,9 +102,10 @@ impl PopulationModels for SqliteStore {
         // and computed without overflowing SQLite's 64-bit integers; SQLite keeps only the `max` lowest
         // draws while it reads (ORDER BY with LIMIT), so memory is bounded by the sample.
         let mut stream = sqlx::query(
-            "SELECT user_id, event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward
+            "SELECT user_id, event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward,
+                    logged_propensity
              FROM (SELECT f.seq, f.user_id, f.event_id, f.front_gap_m, f.rear_gap_m,
-                          f.rear_speed_kph, f.action, f.reward,
+                          f.rear_speed_kph, f.action, f.reward, f.logged_propensity,
                           (((f.seq % 2147483648) + ?2) * 1103515245) % 2147483648 AS draw
                    FROM json_each(?1) j
                    JOIN feedback f ON f.user_id = json_extract(j.value, '$[0]')
@@ -126,6 +128,7 @@ impl PopulationModels for SqliteStore {
                     context: rows::context(&r)?,
                     action: rows::action(&r)?,
                     reward: rows::reward(&r)?,
+                    propensity: r.try_get("logged_propensity")?,
                 },
             ));
         }

@@ -9,7 +9,7 @@ use crate::domain::context::Context;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::gate::Verdict;
-use crate::learn::network::Policy;
+use crate::learn::model::Model;
 use crate::learn::trainer::TrainingReport;
 use crate::store::StoreError;
 use crate::store::models::{GateState, VersionRow};
@@ -77,7 +77,7 @@ pub fn to_json<T: serde::Serialize>(value: &T) -> String {
     serde_json::to_string(value).unwrap_or_else(|_| "null".to_string())
 }
 
-pub fn policy(row: &SqliteRow) -> Result<Policy, StoreError> {
+pub fn policy(row: &SqliteRow) -> Result<Model, StoreError> {
     json(row, "policy")
 }
 

@@ -225,7 +225,7 @@ impl WriteJob for ImportUser {
                 user_id: u.user_id.clone(),
                 policy: ServedPolicy {
                     version: 1,
-                    policy: *policy,
+                    policy: policy.clone(),
                 },
             });
         }

@@ -85,7 +85,7 @@ pub async fn append_run(
     Ok(outcomes.into_iter().flatten().collect())
 }
 
-/// Feedback rows in one multi-row INSERT: 14 values a row, 1 000 rows stay far below
+/// Feedback rows in one multi-row INSERT: 15 values a row, 1 000 rows stay far below
 /// SQLite's limit of bound values.
 const ROWS_PER_INSERT: usize = 1000;
 
@@ -131,10 +131,12 @@ async fn write_run(
     for chunk in run.chunks(ROWS_PER_INSERT) {
         sql.push_str(
             "INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m, rear_gap_m,
-                 rear_speed_kph, action, reward, propensity, policy_source, model_version,
-                 occurred_at, received_at, fingerprint) VALUES ",
+                 rear_speed_kph, action, reward, propensity, logged_propensity, policy_source,
+                 model_version, occurred_at, received_at, fingerprint) VALUES ",
         );
-        sql.push_str(&vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "));
+        sql.push_str(
+            &vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", "),
+        );
         sql.push_str(" ON CONFLICT DO NOTHING;");
     }
     sql.push_str(COUNT_ADDED_SQL);
@@ -159,6 +161,8 @@ async fn write_run(
                 .bind(f.action.as_str())
                 .bind(f.reward.as_i64())
                 .bind(f.propensity)
+                // Known only for the decision the event redeems.
+                .bind(f.decision_id.as_ref().map(|_| f.propensity))
                 .bind(f.policy_source.map(|s| s.as_str()))
                 .bind(f.model_version)
                 .bind(f.occurred_at.to_rfc3339())

@@ -149,7 +149,8 @@ impl FeedbackLog for SqliteStore {
                 return Ok(None);
             }
             let rows = sqlx::query(
-                "SELECT event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward
+                "SELECT event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward,
+                        logged_propensity
                  FROM feedback WHERE user_id = ? AND seq <= ? ORDER BY seq",
             )
             .bind(job.user_id.as_str())
@@ -170,6 +171,7 @@ impl FeedbackLog for SqliteStore {
                     context: rows::context(row)?,
                     action: rows::action(row)?,
                     reward: rows::reward(row)?,
+                    propensity: row.try_get("logged_propensity")?,
                 },
             ));
         }

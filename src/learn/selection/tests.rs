@@ -1,0 +1,228 @@
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::*;
+use crate::domain::action::{Action, Reward};
+use crate::domain::context::Context;
+use crate::learn::hyperparams::Hyperparams;
+use crate::learn::model::Model;
+use crate::learn::split::split_feedback;
+use crate::learn::trainer::train;
+
+/// `n` events over the paper's ranges with uniformly random actions, answered by `rule`
+/// (true: the user wants a lane change).
+fn answered(n: usize, seed: u64, rule: impl Fn([f64; 3]) -> bool) -> Vec<(String, Feedback)> {
+    answered_at(n, seed, rule, |rng| {
+        [
+            rng.random_range(40.0..80.0),
+            rng.random_range(10.0..60.0),
+            rng.random_range(80.0..100.0),
+        ]
+    })
+}
+
+/// Like [`answered`], on the paper's grid of levels (TABLE II).
+fn answered_on_the_grid(
+    n: usize,
+    seed: u64,
+    rule: impl Fn([f64; 3]) -> bool,
+) -> Vec<(String, Feedback)> {
+    answered_at(n, seed, rule, |rng| {
+        std::array::from_fn(|i| {
+            let levels = crate::domain::context::FEATURES[i].levels;
+            levels[rng.random_range(0..levels.len())]
+        })
+    })
+}
+
+fn answered_at(
+    n: usize,
+    seed: u64,
+    rule: impl Fn([f64; 3]) -> bool,
+    context: impl Fn(&mut ChaCha8Rng) -> [f64; 3],
+) -> Vec<(String, Feedback)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|i| {
+            let values = context(&mut rng);
+            let action = if rng.random_bool(0.5) {
+                Action::LaneChange
+            } else {
+                Action::LaneKeep
+            };
+            let wanted = if rule(values) {
+                Action::LaneChange
+            } else {
+                Action::LaneKeep
+            };
+            let reward = if action == wanted {
+                Reward::Agree
+            } else {
+                Reward::Disagree
+            };
+            let feedback = Feedback {
+                context: Context::new(values).unwrap(),
+                action,
+                reward,
+                propensity: Some(0.5),
+            };
+            (format!("event-{seed}-{i}"), feedback)
+        })
+        .collect()
+}
+
+fn settings() -> SelectionSettings {
+    SelectionSettings {
+        learners: LearnerName::ALL.to_vec(),
+        method: SelectionMethod::Cv,
+        folds: 5,
+        validation_fraction: 0.2,
+        hyperparams: Hyperparams::default().validate().unwrap(),
+    }
+}
+
+#[test]
+fn a_conjunction_of_thresholds_picks_a_nonlinear_learner() {
+    // Change lanes when the rear gap is large enough and the front gap small enough.
+    let mut picked = Vec::new();
+    for seed in 0..5 {
+        let events = answered(180, seed, |[front, rear, _]| rear > 35.0 && front < 60.0);
+        let fitted = select(&events, &settings(), seed).unwrap();
+        picked.push(fitted.report.learner);
+        assert!(
+            fitted.report.validation_accuracy > 0.85,
+            "{:?}",
+            fitted.report
+        );
+    }
+    let nonlinear = picked.iter().filter(|l| **l != LearnerName::Paper).count();
+    assert!(nonlinear >= 4, "picked {picked:?}");
+}
+
+#[test]
+fn a_single_linear_threshold_picks_the_paper_network_by_the_tie_rule() {
+    let mut picked = Vec::new();
+    for seed in 10..15 {
+        let events = answered_on_the_grid(180, seed, |[_, rear, _]| rear > 30.0);
+        let fitted = select(&events, &settings(), seed).unwrap();
+        picked.push(fitted.report.learner);
+    }
+    let paper = picked.iter().filter(|l| **l == LearnerName::Paper).count();
+    assert!(paper >= 4, "picked {picked:?}");
+}
+
+#[test]
+fn selection_is_deterministic_bit_for_bit() {
+    let events = answered(120, 3, |[front, rear, speed]| {
+        rear * 3.6 / speed > 1.2 && front < 70.0
+    });
+    let a = select(&events, &settings(), 42).unwrap();
+    let b = select(&events, &settings(), 42).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(
+        serde_json::to_string(&a.model).unwrap(),
+        serde_json::to_string(&b.model).unwrap()
+    );
+}
+
+#[test]
+fn folds_do_not_move_as_data_grows() {
+    let ids: Vec<String> = (0..2000).map(|i| format!("e{i}")).collect();
+    let few: Vec<usize> = ids[..100].iter().map(|id| fold_of(id, 5)).collect();
+    let many: Vec<usize> = ids.iter().map(|id| fold_of(id, 5)).collect();
+    assert_eq!(few[..], many[..100]);
+    for fold in 0..5 {
+        let share = many.iter().filter(|f| **f == fold).count() as f64 / 2000.0;
+        assert!((share - 0.2).abs() < 0.03, "fold {fold}: {share}");
+    }
+}
+
+#[test]
+fn the_paper_method_is_todays_trainer_bit_for_bit() {
+    let events = answered(180, 7, |[_, rear, speed]| rear > 20.0 + (speed - 80.0));
+    let hp = Hyperparams::default().validate().unwrap();
+    let selected = select(&events, &SelectionSettings::paper(hp, 0.2), 99).unwrap();
+    let (training, validation) = split_feedback(&events, 0.2);
+    let direct = train(&training, &validation, &hp, 99).unwrap();
+    assert_eq!(selected.model, Model::Paper(direct.policy));
+    assert_eq!(selected.report.steps, direct.report.steps);
+    assert_eq!(selected.report.curve, direct.report.curve);
+    assert_eq!(
+        selected.report.validation_accuracy,
+        direct.report.validation_accuracy
+    );
+    assert_eq!(selected.report.candidates.len(), 1);
+}
+
+#[test]
+fn under_cv_the_winner_is_refit_on_everything_and_reports_its_cv_accuracy() {
+    let events = answered(150, 21, |[front, rear, _]| rear > 35.0 && front < 60.0);
+    let settings = SelectionSettings {
+        learners: vec![LearnerName::Additive],
+        ..settings()
+    };
+    let fitted = select(&events, &settings, 1).unwrap();
+    let winner = fitted
+        .report
+        .candidates
+        .iter()
+        .find(|c| c.strength == Some(fitted_strength(&fitted, &events, &settings)))
+        .unwrap();
+    assert_eq!(Some(fitted.report.validation_accuracy), winner.cv_accuracy);
+    assert_eq!(fitted.report.candidates.len(), 3);
+    assert_eq!(fitted.report.selection, SelectionMethod::Cv);
+}
+
+/// The strength whose fit on all events is the selected model.
+fn fitted_strength(
+    fitted: &Fitted,
+    events: &[(String, Feedback)],
+    settings: &SelectionSettings,
+) -> f64 {
+    let all: Vec<Feedback> = events.iter().map(|(_, f)| *f).collect();
+    let learner = LearnerName::Additive.learner();
+    learner
+        .strengths()
+        .iter()
+        .flatten()
+        .copied()
+        .find(|s| {
+            learner
+                .fit(&all, &[], Some(*s), &settings.hyperparams, 0)
+                .unwrap()
+                .model
+                == fitted.model
+        })
+        .expect("the selected model is one strength's fit on all events")
+}
+
+fn scored(parameters: usize, strength: Option<f64>, accuracy: f64, se: f64) -> Scored {
+    Scored {
+        score: CandidateScore {
+            learner: LearnerName::Paper,
+            strength,
+            cv_accuracy: Some(accuracy),
+            standard_error: Some(se),
+        },
+        parameters,
+        fitted: None,
+    }
+}
+
+#[test]
+fn the_one_standard_error_rule_prefers_fewer_parameters_then_stronger_regularisation() {
+    // The best (0.90 ± 0.03) lets in everything at 0.87 or above.
+    let candidates = [
+        scored(48, Some(1.0), 0.90, 0.03),
+        scored(26, None, 0.86, 0.02),
+        scored(27, Some(0.1), 0.88, 0.02),
+        scored(27, Some(10.0), 0.87, 0.02),
+    ];
+    assert_eq!(one_standard_error(&candidates), Some(3));
+    let tight = [
+        scored(48, Some(1.0), 0.90, 0.0),
+        scored(26, None, 0.89, 0.0),
+    ];
+    assert_eq!(one_standard_error(&tight), Some(0));
+    assert_eq!(one_standard_error(&[]), None);
+}
