@@ -2,7 +2,9 @@
 //! arithmetic (fixed arrays, no abstractions), measured in the same run.
 //!
 //! Targets: forward pass and training step within 1.3× of the baseline; a full retrain on
-//! 180 events to the paper's stop rule fast enough for 60 users a second on one core.
+//! 180 events to the paper's stop rule fast enough for 60 users a second on one core; a
+//! retrain with model selection ≤ 8× the paper learner's single retrain and ≤ 40 ms; scoring
+//! a context ≤ 200 ns with any learner's model.
 
 #![expect(
     clippy::needless_range_loop,
@@ -15,8 +17,11 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use tactician::domain::context::Context;
 use tactician::learn::hyperparams::Hyperparams;
+use tactician::learn::learner::LearnerName;
 use tactician::learn::network::{Policy, Sample};
+use tactician::learn::selection::{SelectionMethod, SelectionSettings, select};
 use tactician::learn::split::split_feedback;
 use tactician::learn::trainer::train;
 use tactician::sim::subjects::{PANEL, run_protocol};
@@ -172,5 +177,60 @@ fn full_retrain(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, forward, training_step, full_retrain);
+/// A retrain with model selection over every learner against the paper learner's single
+/// retrain, on the same 180 events (target: ≤ 8× and ≤ 40 ms median).
+fn retrain_with_selection(c: &mut Criterion) {
+    let hp = Hyperparams::default().validate().unwrap();
+    let cv = SelectionSettings {
+        learners: LearnerName::ALL.to_vec(),
+        method: SelectionMethod::Cv,
+        folds: 5,
+        validation_fraction: 0.2,
+        hyperparams: hp,
+    };
+    let mut g = c.benchmark_group("retrain_with_selection_180_events");
+    g.sample_size(20);
+    for (i, subject) in PANEL[..3].iter().enumerate() {
+        let session = run_protocol(subject, &mut ChaCha8Rng::seed_from_u64(i as u64));
+        let (t, v) = split_feedback(&session.feedback, 0.2);
+        g.bench_function(format!("{}_paper_single", subject.name), |b| {
+            b.iter(|| train(black_box(&t), &v, &hp, 3).unwrap())
+        });
+        g.bench_function(format!("{}_selection_cv", subject.name), |b| {
+            b.iter(|| select(black_box(&session.feedback), &cv, 3).unwrap())
+        });
+    }
+    g.finish();
+}
+
+/// Scoring one context with each learner's model, trained on a subject's session.
+fn model_scores(c: &mut Criterion) {
+    let hp = Hyperparams::default().validate().unwrap();
+    let session = run_protocol(&PANEL[0], &mut ChaCha8Rng::seed_from_u64(1));
+    let context = Context::new([55.0, 32.0, 91.0]).unwrap();
+    let mut g = c.benchmark_group("model_scores");
+    for learner in LearnerName::ALL {
+        let only = SelectionSettings {
+            learners: vec![learner],
+            method: SelectionMethod::Cv,
+            folds: 5,
+            validation_fraction: 0.2,
+            hyperparams: hp,
+        };
+        let model = select(&session.feedback, &only, 3).unwrap().model;
+        g.bench_function(learner.as_str(), |b| {
+            b.iter(|| black_box(&model).evaluate(black_box(&context)))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    forward,
+    training_step,
+    full_retrain,
+    retrain_with_selection,
+    model_scores
+);
 criterion_main!(benches);

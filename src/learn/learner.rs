@@ -9,27 +9,24 @@
 //! Both logistic learners weight each event by its inverse logged propensity (clipped) and
 //! are regularised by a roughness penalty whose strength model selection chooses.
 
+mod paper;
+mod penalised;
+
 use std::fmt;
 use std::str::FromStr;
-use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
 use super::Feedback;
 use super::features::Basis;
 use super::hyperparams::ValidHyperparams;
-use super::logistic::Problem;
-use super::model::{LogisticModel, Model};
-use super::network::Policy;
-use super::selection::SelectionMethod;
-use super::trainer::{StopReason, TrainError, TrainingReport, train};
-use crate::domain::action::Action;
+use super::model::Model;
+use super::trainer::{TrainError, TrainingReport};
+use paper::PaperLearner;
+use penalised::PenalisedLogistic;
 
 /// Largest importance weight: an event logged with propensity below 1/20 counts as 1/20.
 pub const MAX_IMPORTANCE_WEIGHT: f64 = 20.0;
-
-/// Strengths of the roughness penalty that selection tries, strongest first.
-const LOGISTIC_STRENGTHS: [Option<f64>; 3] = [Some(10.0), Some(1.0), Some(0.1)];
 
 /// A learner's name, as settings and the API spell it.
 #[derive(
@@ -166,42 +163,35 @@ pub trait Learner: Sync {
         hyperparams: &ValidHyperparams,
         seed: u64,
     ) -> Result<Fitted, TrainError>;
-}
-
-/// The paper's learner: [`train`] on the network.
-struct PaperLearner;
-
-impl Learner for PaperLearner {
-    fn name(&self) -> LearnerName {
-        LearnerName::Paper
-    }
-    fn parameters(&self) -> usize {
-        Policy::PARAMS
-    }
-    fn strengths(&self) -> &'static [Option<f64>] {
-        &[None]
-    }
-    fn holds_out(&self) -> bool {
-        true
-    }
-    fn fit(
+    /// Fits at each of [`Learner::strengths`] in order, the regularisation path: a learner
+    /// may share work along it (the logistic learners prepare their features once and start
+    /// each fit from the previous optimum).
+    fn fit_path(
         &self,
         training: &[Feedback],
         held_out: &[Feedback],
-        _strength: Option<f64>,
         hyperparams: &ValidHyperparams,
         seed: u64,
-    ) -> Result<Fitted, TrainError> {
-        let trained = train(training, held_out, hyperparams, seed)?;
-        Ok(Fitted {
-            model: Model::Paper(trained.policy),
-            report: trained.report,
-        })
+    ) -> Vec<Result<Fitted, TrainError>> {
+        self.strengths()
+            .iter()
+            .map(|s| self.fit(training, held_out, *s, hyperparams, seed))
+            .collect()
+    }
+    /// [`Learner::fit_path`] on a subset of the data of an earlier path `near` (a fold of the
+    /// data `near` was fitted on): a learner may start each fit from `near`'s.
+    fn fit_path_near(
+        &self,
+        training: &[Feedback],
+        held_out: &[Feedback],
+        hyperparams: &ValidHyperparams,
+        seed: u64,
+        near: &[Result<Fitted, TrainError>],
+    ) -> Vec<Result<Fitted, TrainError>> {
+        let _ = near;
+        self.fit_path(training, held_out, hyperparams, seed)
     }
 }
-
-/// Logistic regression on a basis, weighted by importance and penalised for roughness.
-struct PenalisedLogistic(Basis);
 
 /// The weight of an event in a logistic fit: 1/p for a known logged propensity p, clipped
 /// at [`MAX_IMPORTANCE_WEIGHT`]; 1 when unknown.
@@ -212,7 +202,8 @@ pub fn importance_weight(propensity: Option<f64>) -> f64 {
     }
 }
 
-fn accuracy(model: &Model, feedback: &[Feedback]) -> f64 {
+/// Share of `feedback` whose implied action `model` decides; 0 for none.
+pub fn accuracy(model: &Model, feedback: &[Feedback]) -> f64 {
     if feedback.is_empty() {
         return 0.0;
     }
@@ -221,86 +212,6 @@ fn accuracy(model: &Model, feedback: &[Feedback]) -> f64 {
         .filter(|f| model.decide(&f.context) == f.implied_action())
         .count();
     correct as f64 / feedback.len() as f64
-}
-
-impl Learner for PenalisedLogistic {
-    fn name(&self) -> LearnerName {
-        LearnerName::of_basis(self.0)
-    }
-    fn parameters(&self) -> usize {
-        self.0.len()
-    }
-    fn strengths(&self) -> &'static [Option<f64>] {
-        &LOGISTIC_STRENGTHS
-    }
-    fn holds_out(&self) -> bool {
-        false
-    }
-    fn fit(
-        &self,
-        training: &[Feedback],
-        held_out: &[Feedback],
-        strength: Option<f64>,
-        _hyperparams: &ValidHyperparams,
-        _seed: u64,
-    ) -> Result<Fitted, TrainError> {
-        if training.is_empty() {
-            return Err(TrainError::EmptyTrainingSet);
-        }
-        let basis = self.0;
-        let rows: Vec<_> = training
-            .iter()
-            .map(|f| basis.row(&f.context.normalised()))
-            .collect();
-        let labels: Vec<f64> = training
-            .iter()
-            .map(|f| f64::from(u8::from(f.implied_action() == Action::LaneChange)))
-            .collect();
-        // Normalised to mean 1, so the penalty's strength means the same whatever the
-        // logging policy was.
-        let mut weights: Vec<f64> = training
-            .iter()
-            .map(|f| importance_weight(f.propensity))
-            .collect();
-        let mean = weights.iter().sum::<f64>() / weights.len() as f64;
-        weights.iter_mut().for_each(|w| *w /= mean);
-        let penalty = basis.penalty();
-        let problem = Problem {
-            rows: &rows,
-            labels: &labels,
-            weights: &weights,
-            penalty: &penalty,
-            dim: basis.len(),
-        };
-        let fit = problem.fit(strength.unwrap_or(1.0), &vec![0.0; basis.len()]);
-        let model = Model::Logistic(Arc::new(
-            LogisticModel::new(basis, fit.weights).map_err(|_| TrainError::Diverged)?,
-        ));
-        let train_accuracy = accuracy(&model, training);
-        let validation_accuracy = if held_out.is_empty() {
-            train_accuracy
-        } else {
-            accuracy(&model, held_out)
-        };
-        Ok(Fitted {
-            report: TrainingReport {
-                steps: fit.iterations,
-                stop_reason: if fit.converged {
-                    StopReason::Converged
-                } else {
-                    StopReason::StepCap
-                },
-                curve: Vec::new(),
-                train_accuracy,
-                validation_accuracy,
-                objective: -fit.loss / training.len() as f64,
-                learner: self.name(),
-                selection: SelectionMethod::Split,
-                candidates: Vec::new(),
-            },
-            model,
-        })
-    }
 }
 
 #[cfg(test)]

@@ -105,29 +105,29 @@ impl Problem<'_> {
         g
     }
 
-    /// The Hessian's lower triangle, row-major `dim × dim`.
-    fn hessian(&self, w: &[f64], strength: f64) -> Vec<f64> {
+    /// ∇L(w) and the lower triangle of the Hessian (row-major `dim × dim`), in one pass
+    /// over the rows.
+    fn derivatives(&self, w: &[f64], strength: f64) -> (Vec<f64>, Vec<f64>) {
         let p = self.dim;
-        let mut h: Vec<f64> = self
-            .penalty
-            .iter()
-            .map(|v| strength * v)
-            .collect::<Vec<_>>();
+        let mut g = self.penalty_terms(w, strength).1;
+        let mut h: Vec<f64> = self.penalty.iter().map(|v| strength * v).collect();
         for i in 0..p {
             h[i * p + i] += RIDGE;
         }
-        for (row, s) in self.rows.iter().zip(self.weights) {
-            let y = sigmoid(row.dot(w));
-            let c = s * y * (1.0 - y);
+        for ((row, y), s) in self.rows.iter().zip(self.labels).zip(self.weights) {
+            let mu = sigmoid(row.dot(w));
+            let residual = s * (mu - y);
+            let curvature = s * mu * (1.0 - mu);
             for (i, vi) in row.entries() {
+                g[i] += residual * vi;
                 for (j, vj) in row.entries() {
                     if j <= i {
-                        h[i * p + j] += c * vi * vj;
+                        h[i * p + j] += curvature * vi * vj;
                     }
                 }
             }
         }
-        h
+        (g, h)
     }
 
     /// Newton's method from `start` (a warm start, or zeros).
@@ -138,8 +138,7 @@ impl Problem<'_> {
         let mut iterations = 0;
         let mut converged = false;
         while iterations < MAX_ITERATIONS {
-            let g = self.gradient(&w, strength);
-            let mut h = self.hessian(&w, strength);
+            let (g, mut h) = self.derivatives(&w, strength);
             let Some(step) = solve_cholesky(&mut h, self.dim, &g) else {
                 break;
             };
@@ -181,22 +180,21 @@ impl Problem<'_> {
 /// Solves H x = b for a symmetric positive definite H given by its lower triangle, which is
 /// overwritten by its Cholesky factor; `None` when H is not positive definite.
 fn solve_cholesky(h: &mut [f64], p: usize, b: &[f64]) -> Option<Vec<f64>> {
+    // Row slices rather than indices in the inner products: no bounds check per term.
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     for j in 0..p {
-        let mut d = h[j * p + j];
-        for k in 0..j {
-            d -= h[j * p + k] * h[j * p + k];
-        }
+        let row_j = j * p;
+        let d = h[row_j + j] - dot(&h[row_j..row_j + j], &h[row_j..row_j + j]);
         if !(d > 0.0 && d.is_finite()) {
             return None;
         }
         let d = d.sqrt();
-        h[j * p + j] = d;
+        let inverse = 1.0 / d;
+        h[row_j + j] = d;
         for i in j + 1..p {
-            let mut s = h[i * p + j];
-            for k in 0..j {
-                s -= h[i * p + k] * h[j * p + k];
-            }
-            h[i * p + j] = s / d;
+            let row_i = i * p;
+            let s = h[row_i + j] - dot(&h[row_i..row_i + j], &h[row_j..row_j + j]);
+            h[row_i + j] = s * inverse;
         }
     }
     // L y = b, then Lᵀ x = y.

@@ -82,6 +82,10 @@ pub struct CandidateScore {
     pub cv_accuracy: Option<f64>,
     /// Standard error of that accuracy.
     pub standard_error: Option<f64>,
+    /// Folds it was scored on (1 under `split`); fewer than the folds when it was stopped
+    /// early because it could no longer be chosen.
+    #[serde(default)]
+    pub folds: u32,
 }
 
 /// The fold of an event, 0..k, from the hash of its id. The hash is domain-separated from
@@ -100,7 +104,10 @@ const FOLD_DOMAIN: &[u8] = b"tactician cv fold\0";
 struct Scored {
     score: CandidateScore,
     parameters: usize,
-    /// The model trained on the split's training side (under `split`).
+    /// Scored on every fold (a costly candidate stops early once it cannot be chosen).
+    complete: bool,
+    /// The model to publish if it wins: trained on the split's training side under `split`,
+    /// on all the data under `cv` (when the fit was needed for the folds anyway).
     fitted: Option<Fitted>,
 }
 
@@ -116,28 +123,20 @@ pub fn select(
     settings: &SelectionSettings,
     seed: u64,
 ) -> Result<Fitted, TrainError> {
-    let candidates: Vec<(&'static dyn Learner, Option<f64>)> = settings
-        .learners
-        .iter()
-        .flat_map(|name| {
-            let learner = name.learner();
-            learner.strengths().iter().map(move |s| (learner, *s))
-        })
-        .collect();
+    let learners: Vec<&'static dyn Learner> =
+        settings.learners.iter().map(|l| l.learner()).collect();
     let (mut scored, refit) = match settings.method {
-        SelectionMethod::Split => (score_on_split(events, settings, &candidates, seed)?, false),
-        SelectionMethod::Cv => (score_by_folds(events, settings, &candidates, seed)?, true),
+        SelectionMethod::Split => (score_on_split(events, settings, &learners, seed)?, false),
+        SelectionMethod::Cv => (score_by_folds(events, settings, &learners, seed)?, true),
     };
     let winner = one_standard_error(&scored).ok_or(TrainError::NoCandidate)?;
-    let (learner, strength) = candidates[winner];
+    let learner = scored[winner].score.learner.learner();
+    let strength = scored[winner].score.strength;
     let accuracy = scored[winner].accuracy().unwrap_or(0.0);
-    let mut fitted = if refit {
-        fit_on(learner, events, strength, settings, seed)?
-    } else {
-        scored[winner]
-            .fitted
-            .take()
-            .ok_or(TrainError::NoCandidate)?
+    let mut fitted = match scored[winner].fitted.take() {
+        Some(fitted) => fitted,
+        None if refit => fit_on(learner, events, strength, settings, seed)?,
+        None => return Err(TrainError::NoCandidate),
     };
     fitted.report.validation_accuracy = accuracy;
     fitted.report.learner = learner.name();
@@ -146,7 +145,8 @@ pub fn select(
     Ok(fitted)
 }
 
-/// Fits a learner on identified events, giving a learner that holds out its hash split.
+/// Fits a learner on all of `events`; one that holds out trains on the hash split's training
+/// side and stops by its validation side, as it always has.
 fn fit_on(
     learner: &dyn Learner,
     events: &[(String, Feedback)],
@@ -173,7 +173,7 @@ fn correct(fitted: &Fitted, feedback: &[Feedback]) -> usize {
 fn score_on_split(
     events: &[(String, Feedback)],
     settings: &SelectionSettings,
-    candidates: &[(&'static dyn Learner, Option<f64>)],
+    learners: &[&'static dyn Learner],
     seed: u64,
 ) -> Result<Vec<Scored>, TrainError> {
     let (training, validation) = split_feedback(events, settings.validation_fraction);
@@ -184,31 +184,27 @@ fn score_on_split(
         return Err(TrainError::EmptyValidationSet);
     }
     let n = validation.len() as f64;
-    Ok(candidates
-        .iter()
-        .map(|&(learner, strength)| {
-            let fitted = learner
-                .fit(
-                    &training,
-                    &validation,
-                    strength,
-                    &settings.hyperparams,
-                    seed,
-                )
-                .ok();
+    let mut scored = Vec::new();
+    for learner in learners {
+        let path = learner.fit_path(&training, &validation, &settings.hyperparams, seed);
+        for (strength, fitted) in learner.strengths().iter().zip(path) {
+            let fitted = fitted.ok();
             let accuracy = fitted.as_ref().map(|f| correct(f, &validation) as f64 / n);
-            Scored {
+            scored.push(Scored {
                 score: CandidateScore {
                     learner: learner.name(),
-                    strength,
+                    strength: *strength,
                     cv_accuracy: accuracy,
                     standard_error: accuracy.map(|a| (a * (1.0 - a) / n).sqrt()),
+                    folds: 1,
                 },
                 parameters: learner.parameters(),
+                complete: true,
                 fitted,
-            }
-        })
-        .collect())
+            });
+        }
+    }
+    Ok(scored)
 }
 
 /// SplitMix64 of the seed and fold: an independent seed for every fold's fit.
@@ -219,86 +215,152 @@ fn fold_seed(seed: u64, fold: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// One fold: its held-out events and the identified events it trains on.
+/// One fold: its held-out events and the events it trains on, all of them and (for a
+/// learner that holds out) split again by the hash split.
 struct Fold {
     held_out: Vec<Feedback>,
-    training: Vec<(String, Feedback)>,
+    training: Vec<Feedback>,
+    inner: (Vec<Feedback>, Vec<Feedback>),
+}
+
+/// One candidate's held-out counts, fold by fold.
+#[derive(Default)]
+struct Tally {
+    correct: usize,
+    total: usize,
+    fold_accuracies: Vec<f64>,
+    failed: bool,
 }
 
 fn score_by_folds(
     events: &[(String, Feedback)],
     settings: &SelectionSettings,
-    candidates: &[(&'static dyn Learner, Option<f64>)],
+    learners: &[&'static dyn Learner],
     seed: u64,
 ) -> Result<Vec<Scored>, TrainError> {
     let k = settings.folds.max(2) as usize;
-    let folds: Vec<usize> = events
+    let assigned: Vec<usize> = events
         .iter()
         .map(|(id, _)| fold_of(id, settings.folds))
         .collect();
-    let splits: Vec<Fold> = (0..k)
+    let folds: Vec<Fold> = (0..k)
         .map(|fold| {
-            let mut held_out = Vec::new();
-            let mut training = Vec::new();
-            for (event, &f) in events.iter().zip(&folds) {
-                if f == fold {
+            let (mut held_out, mut identified) = (Vec::new(), Vec::new());
+            for (event, &a) in events.iter().zip(&assigned) {
+                if a == fold {
                     held_out.push(event.1);
                 } else {
-                    training.push(event.clone());
+                    identified.push(event.clone());
                 }
             }
-            Fold { held_out, training }
+            Fold {
+                held_out,
+                training: identified.iter().map(|(_, f)| *f).collect(),
+                inner: split_feedback(&identified, settings.validation_fraction),
+            }
         })
         .filter(|f| !f.held_out.is_empty() && !f.training.is_empty())
         .collect();
-    if splits.is_empty() {
+    if folds.is_empty() {
         return Err(if events.is_empty() {
             TrainError::EmptyTrainingSet
         } else {
             TrainError::EmptyValidationSet
         });
     }
-    Ok(candidates
-        .iter()
-        .map(|&(learner, strength)| {
-            let mut total_correct = 0;
-            let mut total = 0;
-            let mut fold_accuracies = Vec::with_capacity(splits.len());
-            let mut failed = false;
-            for (index, fold) in splits.iter().enumerate() {
-                let fitted = fit_on(
-                    learner,
+    let total: usize = folds.iter().map(|f| f.held_out.len()).sum();
+    let all: Vec<Feedback> = events.iter().map(|(_, f)| *f).collect();
+    // The cheap learners first: their scores let a costly one stop as soon as it cannot
+    // reach them.
+    let mut order: Vec<&'static dyn Learner> = learners.to_vec();
+    order.sort_by_key(|l| l.holds_out());
+    let mut scored = Vec::new();
+    for learner in order {
+        // A learner fitted on all the data as well starts each fold from that fit, which is
+        // the refit if it wins.
+        let whole = (!learner.holds_out())
+            .then(|| learner.fit_path(&all, &[], &settings.hyperparams, seed));
+        let floor = eligibility_floor(&scored);
+        let mut tallies: Vec<Tally> = learner
+            .strengths()
+            .iter()
+            .map(|_| Tally::default())
+            .collect();
+        for (index, fold) in folds.iter().enumerate() {
+            let fold_seed = fold_seed(seed, index);
+            let path = match &whole {
+                Some(near) => learner.fit_path_near(
                     &fold.training,
-                    strength,
-                    settings,
-                    fold_seed(seed, index),
-                );
+                    &[],
+                    &settings.hyperparams,
+                    fold_seed,
+                    near,
+                ),
+                // A learner that holds out trains as it does on all the data: on the hash
+                // split of the fold's training events, never stopping by the held-out fold.
+                None => learner.fit_path(
+                    &fold.inner.0,
+                    &fold.inner.1,
+                    &settings.hyperparams,
+                    fold_seed,
+                ),
+            };
+            for (tally, fitted) in tallies.iter_mut().zip(path) {
                 match fitted {
                     Ok(fitted) => {
                         let c = correct(&fitted, &fold.held_out);
-                        total_correct += c;
-                        total += fold.held_out.len();
-                        fold_accuracies.push(c as f64 / fold.held_out.len() as f64);
+                        tally.correct += c;
+                        tally.total += fold.held_out.len();
+                        tally
+                            .fold_accuracies
+                            .push(c as f64 / fold.held_out.len() as f64);
                     }
-                    Err(_) => {
-                        failed = true;
-                        break;
-                    }
+                    Err(_) => tally.failed = true,
                 }
             }
-            let accuracy = (!failed && total > 0).then(|| total_correct as f64 / total as f64);
-            Scored {
+            // Stop once no strength can reach the floor even with every remaining answer right.
+            let hopeless = |t: &Tally| {
+                t.failed
+                    || floor
+                        .is_some_and(|f| ((t.correct + total - t.total) as f64) < f * total as f64)
+            };
+            if tallies.iter().all(hopeless) {
+                break;
+            }
+        }
+        let mut whole = whole.map(Vec::into_iter);
+        for (strength, tally) in learner.strengths().iter().zip(tallies) {
+            let accuracy = (!tally.failed && tally.total > 0)
+                .then(|| tally.correct as f64 / tally.total as f64);
+            scored.push(Scored {
                 score: CandidateScore {
                     learner: learner.name(),
-                    strength,
+                    strength: *strength,
                     cv_accuracy: accuracy,
-                    standard_error: accuracy.map(|_| standard_error(&fold_accuracies)),
+                    standard_error: accuracy.map(|_| standard_error(&tally.fold_accuracies)),
+                    folds: tally.fold_accuracies.len() as u32,
                 },
                 parameters: learner.parameters(),
-                fitted: None,
-            }
+                complete: tally.total == total,
+                fitted: whole.as_mut().and_then(|w| w.next()).and_then(Result::ok),
+            });
+        }
+    }
+    Ok(scored)
+}
+
+/// The accuracy a candidate needs to be eligible under the one-standard-error rule, given
+/// the candidates scored so far.
+fn eligibility_floor(scored: &[Scored]) -> Option<f64> {
+    scored
+        .iter()
+        .filter(|s| s.complete)
+        .filter_map(|s| Some((s.accuracy()?, s.score.standard_error.unwrap_or(0.0))))
+        .fold(None, |best: Option<(f64, f64)>, (a, se)| match best {
+            Some((b, _)) if b >= a => best,
+            _ => Some((a, se)),
         })
-        .collect())
+        .map(|(a, se)| a - se)
 }
 
 /// Standard error of the mean of the fold accuracies.
@@ -318,6 +380,7 @@ fn one_standard_error(scored: &[Scored]) -> Option<usize> {
     let (best, best_accuracy) = scored
         .iter()
         .enumerate()
+        .filter(|(_, s)| s.complete)
         .filter_map(|(i, s)| Some((i, s.accuracy()?)))
         .fold(None, |best: Option<(usize, f64)>, (i, a)| match best {
             Some((_, b)) if b >= a => best,
@@ -327,7 +390,7 @@ fn one_standard_error(scored: &[Scored]) -> Option<usize> {
     scored
         .iter()
         .enumerate()
-        .filter(|(_, s)| s.accuracy().is_some_and(|a| a >= floor))
+        .filter(|(_, s)| s.complete && s.accuracy().is_some_and(|a| a >= floor))
         .min_by(|(i, a), (j, b)| {
             a.parameters
                 .cmp(&b.parameters)

@@ -23,6 +23,7 @@ mod feedback;
 mod fuzz_parsers;
 mod helpers;
 mod input_holes;
+mod learners;
 mod learning_loop;
 mod load_shedding;
 mod openapi;

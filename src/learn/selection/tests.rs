@@ -173,7 +173,7 @@ fn under_cv_the_winner_is_refit_on_everything_and_reports_its_cv_accuracy() {
     assert_eq!(fitted.report.selection, SelectionMethod::Cv);
 }
 
-/// The strength whose fit on all events is the selected model.
+/// The strength whose fit on all events (along the regularisation path) is the model.
 fn fitted_strength(
     fitted: &Fitted,
     events: &[(String, Feedback)],
@@ -181,19 +181,47 @@ fn fitted_strength(
 ) -> f64 {
     let all: Vec<Feedback> = events.iter().map(|(_, f)| *f).collect();
     let learner = LearnerName::Additive.learner();
+    let path = learner.fit_path(&all, &[], &settings.hyperparams, 1);
     learner
         .strengths()
         .iter()
-        .flatten()
-        .copied()
-        .find(|s| {
-            learner
-                .fit(&all, &[], Some(*s), &settings.hyperparams, 0)
-                .unwrap()
-                .model
-                == fitted.model
-        })
+        .zip(path)
+        .find(|(_, f)| f.as_ref().is_ok_and(|f| f.model == fitted.model))
+        .and_then(|(s, _)| *s)
         .expect("the selected model is one strength's fit on all events")
+}
+
+#[test]
+fn a_costly_learner_that_cannot_be_chosen_stops_early_and_is_not_chosen() {
+    let events = answered(180, 31, |[front, rear, _]| rear > 35.0 && front < 60.0);
+    let fitted = select(&events, &settings(), 5).unwrap();
+    let paper = fitted
+        .report
+        .candidates
+        .iter()
+        .find(|c| c.learner == LearnerName::Paper)
+        .unwrap();
+    assert!(paper.folds < 5, "{:?}", fitted.report.candidates);
+    assert_ne!(fitted.report.learner, LearnerName::Paper);
+    // Scored on every fold it would indeed have been out of reach.
+    let alone = SelectionSettings {
+        learners: vec![LearnerName::Paper],
+        ..settings()
+    };
+    let full = select(&events, &alone, 5).unwrap().report.candidates[0];
+    assert_eq!(full.folds, 5);
+    let best = fitted
+        .report
+        .candidates
+        .iter()
+        .filter(|c| c.folds == 5)
+        .max_by(|a, b| a.cv_accuracy.partial_cmp(&b.cv_accuracy).unwrap())
+        .unwrap();
+    let floor = best.cv_accuracy.unwrap() - best.standard_error.unwrap();
+    assert!(
+        full.cv_accuracy.unwrap() < floor,
+        "{full:?} vs floor {floor}"
+    );
 }
 
 fn scored(parameters: usize, strength: Option<f64>, accuracy: f64, se: f64) -> Scored {
@@ -203,8 +231,10 @@ fn scored(parameters: usize, strength: Option<f64>, accuracy: f64, se: f64) -> S
             strength,
             cv_accuracy: Some(accuracy),
             standard_error: Some(se),
+            folds: 5,
         },
         parameters,
+        complete: true,
         fitted: None,
     }
 }

@@ -1,0 +1,181 @@
+//! Learners and model selection through the service: the default settings end to end, the
+//! upgrade from a database of the paper's models, and settings refused at start.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use tactician::config::ServeArgs;
+
+use crate::helpers::{ctx, run_sql, session, spawn_app, spawn_app_with, start, test_settings};
+
+/// Change lanes when the rear gap is large enough and the front gap small enough.
+fn conjunction(front: f64, rear: f64) -> bool {
+    rear > 35.0 && front < 60.0
+}
+
+fn random_context(rng: &mut ChaCha8Rng) -> (f64, f64, f64) {
+    (
+        rng.random_range(40.0..80.0),
+        rng.random_range(10.0..60.0),
+        rng.random_range(80.0..100.0),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_to_end() {
+    let app = spawn_app().await;
+    let mut rng = ChaCha8Rng::seed_from_u64(19);
+    // Exploring decisions answered by the rule: the fleet's own logging, propensity 0.5.
+    for _ in 0..180 {
+        let (front, rear, speed) = random_context(&mut rng);
+        let d = app.decide("car-1", ctx(front, rear, speed), true).await;
+        assert_eq!(d["propensity"], 0.5);
+        let agreed = (d["action"] == "lane_change") == conjunction(front, rear);
+        let (status, body) = app
+            .feedback(
+                "car-1",
+                json!({"decision_id": d["decision_id"], "reward": if agreed { 1 } else { -1 }}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+    }
+    let model = app.settled_model("car-1").await;
+    assert_eq!(model["status"], "active", "{model}");
+    let training = &model["training"];
+    assert_eq!(training["selection"], "cv");
+    let learner = training["learner"].as_str().unwrap();
+    assert!(["additive", "grid"].contains(&learner), "{training}");
+    assert!(training["curve"].is_null(), "{training}");
+    let candidates = training["candidates"].as_array().unwrap();
+    assert_eq!(candidates.len(), 7, "{training}");
+    let validation = model["accuracy"]["validation"].as_f64().unwrap();
+    assert!(
+        candidates
+            .iter()
+            .any(|c| c["learner"] == learner && c["cv_accuracy"] == validation && c["folds"] == 5),
+        "the reported validation accuracy is the winner's cross-validated one: {model}"
+    );
+    assert!(validation >= 0.85, "{model}");
+
+    // The published model decides fresh contexts by the rule.
+    let mut agree = 0;
+    for _ in 0..200 {
+        let (front, rear, speed) = random_context(&mut rng);
+        let d = app.decide("car-1", ctx(front, rear, speed), false).await;
+        assert_eq!(d["policy"]["source"], "personal");
+        agree += usize::from((d["action"] == "lane_change") == conjunction(front, rear));
+    }
+    assert!(agree >= 170, "{agree} of 200 decisions follow the rule");
+
+    let (_, versions) = app.get("/v1/users/car-1/model/versions").await;
+    assert_eq!(versions["versions"][0]["training"], *training);
+    app.stop().await;
+}
+
+/// The schema and rows of the release before learners: no learner column, no logged
+/// propensity, reports without selection keys, migration 6 not applied.
+const BEFORE_LEARNERS: &str = "
+    ALTER TABLE feedback DROP COLUMN logged_propensity;
+    ALTER TABLE model_versions DROP COLUMN learner;
+    ALTER TABLE population_versions DROP COLUMN learner;
+    UPDATE model_versions SET report = json_remove(report, '$.learner', '$.selection', '$.candidates');
+    UPDATE population_versions SET report = json_remove(report, '$.learner', '$.selection', '$.candidates');
+    DELETE FROM _sqlx_migrations WHERE version = 6;";
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_database_of_paper_models_keeps_serving_them_after_the_upgrade_until_each_user_retrains()
+{
+    let subject = session(&tactician::sim::subjects::PANEL[0], 7);
+    let app = spawn_app_with(|a| {
+        a.learners =
+            tactician::config::LearnerList(vec![tactician::learn::learner::LearnerName::Paper]);
+        a.model_selection = tactician::learn::selection::SelectionMethod::Split;
+    })
+    .await;
+    app.post_session("old", &subject).await;
+    let before = app.settled_model("old").await;
+    assert_eq!(before["status"], "active", "{before}");
+    let version = before["active_version"].clone();
+    let mut decisions = Vec::new();
+    for demo in &subject.test_set {
+        let c = crate::helpers::ctx_json(&demo.context);
+        let d = app.decide("old", c.clone(), false).await;
+        decisions.push((c, d["action"].clone(), d["scores"].clone()));
+    }
+    let (db, dir) = app.stop().await;
+    run_sql(&db, BEFORE_LEARNERS).await;
+
+    let app = start(test_settings(&db), db.clone()).await;
+    let upgraded = app.settled_model("old").await;
+    assert_eq!(upgraded["active_version"], version);
+    assert_eq!(upgraded["training"]["learner"], "paper");
+    assert_eq!(upgraded["training"]["selection"], "split");
+    assert_eq!(upgraded["training"]["candidates"], json!([]));
+    assert_eq!(upgraded["accuracy"], before["accuracy"]);
+    for (c, action, scores) in &decisions {
+        let d = app.decide("old", c.clone(), false).await;
+        assert_eq!(d["policy"]["model_version"], version);
+        assert_eq!((&d["action"], &d["scores"]), (action, scores), "{c}");
+    }
+
+    // New feedback retrains the user under the new defaults.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for i in 0..10 {
+        let (front, rear, speed) = random_context(&mut rng);
+        let (status, body) = app
+            .feedback(
+                "old",
+                json!({"event_id": format!("after-{i}"), "context": ctx(front, rear, speed),
+                       "action": "lane_keep", "reward": 1}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+    }
+    let retrained = app.settled_model("old").await;
+    let (_, versions) = app.get("/v1/users/old/model/versions?limit=1").await;
+    let latest: &Value = &versions["versions"][0];
+    assert!(latest["version"].as_i64() > version.as_i64(), "{versions}");
+    assert_eq!(latest["training"]["selection"], "cv", "{retrained}");
+    assert_eq!(
+        latest["training"]["candidates"].as_array().unwrap().len(),
+        7
+    );
+    app.stop().await;
+    drop(dir);
+}
+
+#[test]
+fn learner_settings_are_parsed_and_bad_ones_refused() {
+    let parsed = ServeArgs::parse_from([
+        "t",
+        "--learners",
+        "grid, paper",
+        "--model-selection",
+        "split",
+    ])
+    .unwrap();
+    assert_eq!(
+        parsed.learners.0,
+        vec![
+            tactician::learn::learner::LearnerName::Grid,
+            tactician::learn::learner::LearnerName::Paper
+        ]
+    );
+    assert_eq!(
+        parsed.check().unwrap().selection.method,
+        tactician::learn::selection::SelectionMethod::Split
+    );
+    for bad in [
+        ["--learners", "spline"],
+        ["--learners", "paper,paper"],
+        ["--learners", ""],
+        ["--model-selection", "bootstrap"],
+    ] {
+        let refused = ServeArgs::parse_from(["t", bad[0], bad[1]]);
+        assert!(refused.is_err(), "{bad:?} was accepted");
+    }
+    let one_fold = ServeArgs::parse_from(["t", "--cv-folds", "1"]).unwrap();
+    let error = one_fold.check().unwrap_err();
+    assert!(error.contains("cv_folds"), "{error}");
+}
