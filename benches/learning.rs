@@ -187,6 +187,7 @@ fn retrain_with_selection(c: &mut Criterion) {
         folds: 5,
         validation_fraction: 0.2,
         hyperparams: hp,
+        population_prior: false,
     };
     let mut g = c.benchmark_group("retrain_with_selection_180_events");
     g.sample_size(20);
@@ -197,7 +198,7 @@ fn retrain_with_selection(c: &mut Criterion) {
             b.iter(|| train(black_box(&t), &v, &hp, 3).unwrap())
         });
         g.bench_function(format!("{}_selection_cv", subject.name), |b| {
-            b.iter(|| select(black_box(&session.feedback), &cv, 3).unwrap())
+            b.iter(|| select(black_box(&session.feedback), &cv, 3, None).unwrap())
         });
     }
     g.finish();
@@ -216,8 +217,9 @@ fn model_scores(c: &mut Criterion) {
             folds: 5,
             validation_fraction: 0.2,
             hyperparams: hp,
+            population_prior: false,
         };
-        let model = select(&session.feedback, &only, 3).unwrap().model;
+        let model = select(&session.feedback, &only, 3, None).unwrap().model;
         g.bench_function(learner.as_str(), |b| {
             b.iter(|| black_box(&model).evaluate(black_box(&context)))
         });

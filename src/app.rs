@@ -104,11 +104,8 @@ pub async fn run(
         )));
     }
 
-    if let Some(p) = store.population_model().await?.active {
-        cache.load_population(crate::store::models::ServedPolicy {
-            version: p.version,
-            policy: p.policy,
-        });
+    if let Some(p) = store.published_population().await? {
+        cache.load_population(p);
     }
     let tracker = TaskTracker::new();
     tracker.spawn(warm(Arc::clone(&store), Arc::clone(&cache)));

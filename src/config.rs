@@ -75,6 +75,10 @@ pub struct ServeArgs {
     /// Folds of the cross-validation (at least 2).
     #[arg(long, env = "TACTICIAN_CV_FOLDS", default_value_t = 5)]
     pub cv_folds: u32,
+    /// Blend the population model into each personal model as a prior, as strongly as
+    /// cross-validation says: `on` or `off`.
+    #[arg(long, env = "TACTICIAN_POPULATION_PRIOR", value_enum, default_value_t = Switch::On)]
+    pub population_prior: Switch,
     /// Share of each user's feedback held out by the hash split: the validation set under
     /// `split`, the paper trainer's stop-rule set under `cv`.
     #[arg(long, env = "TACTICIAN_VALIDATION_FRACTION", default_value_t = 0.2)]
@@ -268,6 +272,7 @@ impl ServeArgs {
             folds: self.cv_folds,
             validation_fraction: self.validation_fraction,
             hyperparams,
+            population_prior: self.population_prior == Switch::On,
         };
         Ok(WorkerSettings {
             timing: RetrainTiming {
@@ -290,6 +295,15 @@ impl ServeArgs {
             poll_interval: Duration::from_secs(1),
         })
     }
+}
+
+/// A setting that is on or off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Switch {
+    /// On.
+    On,
+    /// Off.
+    Off,
 }
 
 /// The candidate learners of `--learners`, at least one.

@@ -15,7 +15,7 @@ use crate::learn::Demonstration;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::Verdict;
 use crate::learn::learner::LearnerName;
-use crate::learn::selection::{CandidateScore, SelectionMethod};
+use crate::learn::selection::{CandidateScore, PriorRecord, SelectionMethod};
 use crate::learn::trainer::{CurvePoint, StopReason};
 use crate::store::models::{GateState, VersionRow};
 use crate::store::population::PopulationVersion;
@@ -75,6 +75,9 @@ pub struct TrainingView {
     /// The learning curve of the (re)fit, at most 100 points; null for a learner without
     /// one (the logistic learners converge in a few Newton steps).
     pub curve: Option<Vec<CurvePoint>>,
+    /// The population model frozen into this one as its prior: its version, the events it
+    /// counts for (chosen on held-out answers) and the personal share; null without one.
+    pub prior: Option<PriorRecord>,
 }
 
 /// `GET /v1/users/{user_id}/model`.
@@ -192,6 +195,7 @@ fn training_view(report: &crate::learn::trainer::TrainingReport) -> TrainingView
         steps: report.steps,
         stop_reason: report.stop_reason,
         curve: (report.learner == LearnerName::Paper).then(|| report.curve.clone()),
+        prior: report.prior.clone(),
     }
 }
 

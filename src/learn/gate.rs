@@ -165,6 +165,7 @@ mod tests {
                 learner: LearnerName::Paper,
                 selection: SelectionMethod::Split,
                 candidates: Vec::new(),
+                prior: None,
             },
         })
     }

@@ -9,6 +9,9 @@
 //! Folds come from a stable hash of event ids, like the split, so an event keeps its fold as
 //! data grows.
 
+mod prior;
+mod scoring;
+
 use serde::{Deserialize, Serialize};
 
 use super::Feedback;
@@ -16,6 +19,8 @@ use super::hyperparams::ValidHyperparams;
 use super::learner::{Fitted, Learner, LearnerName};
 use super::split::{position, split_feedback};
 use super::trainer::TrainError;
+pub use prior::{PRIOR_EVENTS, Prior, PriorCandidate, PriorRecord};
+use scoring::{score_by_folds, score_on_split};
 
 /// How candidates are scored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, utoipa::ToSchema)]
@@ -55,6 +60,8 @@ pub struct SelectionSettings {
     pub validation_fraction: f64,
     /// The paper trainer's settings.
     pub hyperparams: ValidHyperparams,
+    /// Blend the population model into personal models as a prior.
+    pub population_prior: bool,
 }
 
 impl SelectionSettings {
@@ -66,6 +73,7 @@ impl SelectionSettings {
             folds: 5,
             validation_fraction,
             hyperparams,
+            population_prior: false,
         }
     }
 }
@@ -109,6 +117,23 @@ struct Scored {
     /// The model to publish if it wins: trained on the split's training side under `split`,
     /// on all the data under `cv` (when the fit was needed for the folds anyway).
     fitted: Option<Fitted>,
+    /// Its answers on the held-out events, for the prior's choice.
+    held_out: Vec<HeldOut>,
+}
+
+/// A candidate's answer on a held-out event, by a fit that did not see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct HeldOut {
+    /// The event's index in the user's events.
+    event: usize,
+    /// Its fold (0 under `split`).
+    fold: usize,
+    /// Whether the fit decided its implied action.
+    correct: bool,
+    /// The fit's preference for `lane_change` there.
+    preference: f64,
+    /// Events the fit was trained on.
+    trained_on: usize,
 }
 
 impl Scored {
@@ -117,11 +142,13 @@ impl Scored {
     }
 }
 
-/// Selects, fits and scores the user's model from identified feedback.
+/// Selects, fits and scores the user's model from identified feedback; with a `prior` (and
+/// `population_prior` set) the winner is blended with it as far as held-out answers say.
 pub fn select(
     events: &[(String, Feedback)],
     settings: &SelectionSettings,
     seed: u64,
+    prior: Option<&Prior>,
 ) -> Result<Fitted, TrainError> {
     let learners: Vec<&'static dyn Learner> =
         settings.learners.iter().map(|l| l.learner()).collect();
@@ -132,12 +159,19 @@ pub fn select(
     let winner = one_standard_error(&scored).ok_or(TrainError::NoCandidate)?;
     let learner = scored[winner].score.learner.learner();
     let strength = scored[winner].score.strength;
-    let accuracy = scored[winner].accuracy().unwrap_or(0.0);
+    let mut accuracy = scored[winner].accuracy().unwrap_or(0.0);
     let mut fitted = match scored[winner].fitted.take() {
         Some(fitted) => fitted,
         None if refit => fit_on(learner, events, strength, settings, seed)?,
         None => return Err(TrainError::NoCandidate),
     };
+    if let Some(prior) = prior.filter(|_| settings.population_prior) {
+        if let Some((record, blended)) = prior::choose(&scored[winner].held_out, events, prior) {
+            fitted.model = prior::apply(fitted.model, &record, prior);
+            accuracy = blended;
+            fitted.report.prior = Some(record);
+        }
+    }
     fitted.report.validation_accuracy = accuracy;
     fitted.report.learner = learner.name();
     fitted.report.selection = settings.method;
@@ -161,206 +195,6 @@ fn fit_on(
         let training: Vec<Feedback> = events.iter().map(|(_, f)| *f).collect();
         learner.fit(&training, &[], strength, &settings.hyperparams, seed)
     }
-}
-
-fn correct(fitted: &Fitted, feedback: &[Feedback]) -> usize {
-    feedback
-        .iter()
-        .filter(|f| fitted.model.decide(&f.context) == f.implied_action())
-        .count()
-}
-
-fn score_on_split(
-    events: &[(String, Feedback)],
-    settings: &SelectionSettings,
-    learners: &[&'static dyn Learner],
-    seed: u64,
-) -> Result<Vec<Scored>, TrainError> {
-    let (training, validation) = split_feedback(events, settings.validation_fraction);
-    if training.is_empty() {
-        return Err(TrainError::EmptyTrainingSet);
-    }
-    if validation.is_empty() {
-        return Err(TrainError::EmptyValidationSet);
-    }
-    let n = validation.len() as f64;
-    let mut scored = Vec::new();
-    for learner in learners {
-        let path = learner.fit_path(&training, &validation, &settings.hyperparams, seed);
-        for (strength, fitted) in learner.strengths().iter().zip(path) {
-            let fitted = fitted.ok();
-            let accuracy = fitted.as_ref().map(|f| correct(f, &validation) as f64 / n);
-            scored.push(Scored {
-                score: CandidateScore {
-                    learner: learner.name(),
-                    strength: *strength,
-                    cv_accuracy: accuracy,
-                    standard_error: accuracy.map(|a| (a * (1.0 - a) / n).sqrt()),
-                    folds: 1,
-                },
-                parameters: learner.parameters(),
-                complete: true,
-                fitted,
-            });
-        }
-    }
-    Ok(scored)
-}
-
-/// SplitMix64 of the seed and fold: an independent seed for every fold's fit.
-fn fold_seed(seed: u64, fold: usize) -> u64 {
-    let mut z = seed.wrapping_add((fold as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// One fold: its held-out events and the events it trains on, all of them and (for a
-/// learner that holds out) split again by the hash split.
-struct Fold {
-    held_out: Vec<Feedback>,
-    training: Vec<Feedback>,
-    inner: (Vec<Feedback>, Vec<Feedback>),
-}
-
-/// One candidate's held-out counts, fold by fold.
-#[derive(Default)]
-struct Tally {
-    correct: usize,
-    total: usize,
-    fold_accuracies: Vec<f64>,
-    failed: bool,
-}
-
-fn score_by_folds(
-    events: &[(String, Feedback)],
-    settings: &SelectionSettings,
-    learners: &[&'static dyn Learner],
-    seed: u64,
-) -> Result<Vec<Scored>, TrainError> {
-    let k = settings.folds.max(2) as usize;
-    let assigned: Vec<usize> = events
-        .iter()
-        .map(|(id, _)| fold_of(id, settings.folds))
-        .collect();
-    let folds: Vec<Fold> = (0..k)
-        .map(|fold| {
-            let (mut held_out, mut identified) = (Vec::new(), Vec::new());
-            for (event, &a) in events.iter().zip(&assigned) {
-                if a == fold {
-                    held_out.push(event.1);
-                } else {
-                    identified.push(event.clone());
-                }
-            }
-            Fold {
-                held_out,
-                training: identified.iter().map(|(_, f)| *f).collect(),
-                inner: split_feedback(&identified, settings.validation_fraction),
-            }
-        })
-        .filter(|f| !f.held_out.is_empty() && !f.training.is_empty())
-        .collect();
-    if folds.is_empty() {
-        return Err(if events.is_empty() {
-            TrainError::EmptyTrainingSet
-        } else {
-            TrainError::EmptyValidationSet
-        });
-    }
-    let total: usize = folds.iter().map(|f| f.held_out.len()).sum();
-    let all: Vec<Feedback> = events.iter().map(|(_, f)| *f).collect();
-    // The cheap learners first: their scores let a costly one stop as soon as it cannot
-    // reach them.
-    let mut order: Vec<&'static dyn Learner> = learners.to_vec();
-    order.sort_by_key(|l| l.holds_out());
-    let mut scored = Vec::new();
-    for learner in order {
-        // A learner fitted on all the data as well starts each fold from that fit, which is
-        // the refit if it wins.
-        let whole = (!learner.holds_out())
-            .then(|| learner.fit_path(&all, &[], &settings.hyperparams, seed));
-        let floor = eligibility_floor(&scored);
-        let mut tallies: Vec<Tally> = learner
-            .strengths()
-            .iter()
-            .map(|_| Tally::default())
-            .collect();
-        for (index, fold) in folds.iter().enumerate() {
-            let fold_seed = fold_seed(seed, index);
-            let path = match &whole {
-                Some(near) => learner.fit_path_near(
-                    &fold.training,
-                    &[],
-                    &settings.hyperparams,
-                    fold_seed,
-                    near,
-                ),
-                // A learner that holds out trains as it does on all the data: on the hash
-                // split of the fold's training events, never stopping by the held-out fold.
-                None => learner.fit_path(
-                    &fold.inner.0,
-                    &fold.inner.1,
-                    &settings.hyperparams,
-                    fold_seed,
-                ),
-            };
-            for (tally, fitted) in tallies.iter_mut().zip(path) {
-                match fitted {
-                    Ok(fitted) => {
-                        let c = correct(&fitted, &fold.held_out);
-                        tally.correct += c;
-                        tally.total += fold.held_out.len();
-                        tally
-                            .fold_accuracies
-                            .push(c as f64 / fold.held_out.len() as f64);
-                    }
-                    Err(_) => tally.failed = true,
-                }
-            }
-            // Stop once no strength can reach the floor even with every remaining answer right.
-            let hopeless = |t: &Tally| {
-                t.failed
-                    || floor
-                        .is_some_and(|f| ((t.correct + total - t.total) as f64) < f * total as f64)
-            };
-            if tallies.iter().all(hopeless) {
-                break;
-            }
-        }
-        let mut whole = whole.map(Vec::into_iter);
-        for (strength, tally) in learner.strengths().iter().zip(tallies) {
-            let accuracy = (!tally.failed && tally.total > 0)
-                .then(|| tally.correct as f64 / tally.total as f64);
-            scored.push(Scored {
-                score: CandidateScore {
-                    learner: learner.name(),
-                    strength: *strength,
-                    cv_accuracy: accuracy,
-                    standard_error: accuracy.map(|_| standard_error(&tally.fold_accuracies)),
-                    folds: tally.fold_accuracies.len() as u32,
-                },
-                parameters: learner.parameters(),
-                complete: tally.total == total,
-                fitted: whole.as_mut().and_then(|w| w.next()).and_then(Result::ok),
-            });
-        }
-    }
-    Ok(scored)
-}
-
-/// The accuracy a candidate needs to be eligible under the one-standard-error rule, given
-/// the candidates scored so far.
-fn eligibility_floor(scored: &[Scored]) -> Option<f64> {
-    scored
-        .iter()
-        .filter(|s| s.complete)
-        .filter_map(|s| Some((s.accuracy()?, s.score.standard_error.unwrap_or(0.0))))
-        .fold(None, |best: Option<(f64, f64)>, (a, se)| match best {
-            Some((b, _)) if b >= a => best,
-            _ => Some((a, se)),
-        })
-        .map(|(a, se)| a - se)
 }
 
 /// Standard error of the mean of the fold accuracies.

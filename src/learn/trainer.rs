@@ -17,7 +17,7 @@ use super::Feedback;
 use super::hyperparams::{Regularization, ValidHyperparams};
 use super::learner::LearnerName;
 use super::network::{Policy, Sample};
-use super::selection::{CandidateScore, SelectionMethod};
+use super::selection::{CandidateScore, PriorRecord, SelectionMethod};
 use crate::domain::action::Action;
 use crate::domain::context::N_FEATURES;
 
@@ -68,6 +68,9 @@ pub struct TrainingReport {
     /// Every candidate selection scored.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub candidates: Vec<CandidateScore>,
+    /// The population prior blended in, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior: Option<PriorRecord>,
 }
 
 /// A candidate model and how it was trained.
@@ -302,6 +305,7 @@ pub fn train(
             learner: LearnerName::Paper,
             selection: SelectionMethod::Split,
             candidates: Vec::new(),
+            prior: None,
         },
         policy,
     })

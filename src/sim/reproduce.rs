@@ -126,7 +126,7 @@ fn run_subject(exp: &Experiment, seed: u64, index: usize) -> Outcome {
     let Session { feedback, test_set } = run_protocol(subject, &mut rng);
     let counts = consistency(feedback.iter().map(|(_, f)| f));
     let outcome = evaluate(feedback.len() as u64, counts, &exp.gate, || {
-        select(&feedback, &exp.selection, derive(seed, index, 1))
+        select(&feedback, &exp.selection, derive(seed, index, 1), None)
     });
     Outcome {
         ratio: counts.ratio(),

@@ -4,6 +4,7 @@
 use async_trait::async_trait;
 
 use super::StoreError;
+use super::models::ServedPolicy;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
@@ -29,6 +30,8 @@ pub trait PopulationModels: Send + Sync {
     async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError>;
     /// The latest population candidate and the published one.
     async fn population_model(&self) -> Result<PopulationRow, StoreError>;
+    /// The published population model alone, as the decision path and the prior use it.
+    async fn published_population(&self) -> Result<Option<ServedPolicy>, StoreError>;
 }
 
 /// One contributor to the population model.

@@ -152,7 +152,7 @@ impl Worker {
         let trained = self
             .pool
             .run(move || {
-                let result = select(&events, &settings.selection, settings.seed);
+                let result = select(&events, &settings.selection, settings.seed, None);
                 (events.len(), judge_candidate(result, &settings.gate))
             })
             .await;

@@ -9,7 +9,7 @@ use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
 use crate::learn::consistency::consistency;
 use crate::learn::gate::evaluate;
-use crate::learn::selection::select;
+use crate::learn::selection::{Prior, select};
 use crate::store::StoreError;
 use crate::store::feedback::RetrainJob;
 use crate::store::models::{GateRecord, GateRecorded};
@@ -103,6 +103,14 @@ impl Worker {
         let Some(data) = self.store.training_data(job).await? else {
             return Ok(Step::UserGone(job.user_id.clone()));
         };
+        let prior = if self.settings.selection.population_prior {
+            self.store.published_population().await?.map(|p| Prior {
+                model: p.policy,
+                version: p.version,
+            })
+        } else {
+            None
+        };
         let settings = self.settings.clone();
         let seed = user_seed(settings.seed, &job.user_id);
         let started = std::time::Instant::now();
@@ -112,7 +120,7 @@ impl Worker {
                 let feedback: Vec<Feedback> = data.iter().map(|(_, f)| *f).collect();
                 let counts = consistency(&feedback);
                 let outcome = evaluate(feedback.len() as u64, counts, &settings.gate, || {
-                    select(&data, &settings.selection, seed)
+                    select(&data, &settings.selection, seed, prior.as_ref())
                 });
                 (feedback.len(), counts, outcome)
             })

@@ -179,3 +179,49 @@ fn learner_settings_are_parsed_and_bad_ones_refused() {
     let error = one_fold.check().unwrap_err();
     assert!(error.contains("cv_folds"), "{error}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_personal_model_records_the_population_version_of_its_prior() {
+    let app = spawn_app().await;
+    for (i, subject) in tactician::sim::subjects::PANEL[..2].iter().enumerate() {
+        app.post_session(&format!("p{i}"), &session(subject, 40 + i as u64))
+            .await;
+    }
+    let population = crate::helpers::eventually(
+        std::time::Duration::from_secs(60),
+        "the population model",
+        || async {
+            let (_, p) = app.get("/v1/population/model").await;
+            (p["status"] == "active" && p["contributors"].as_array().map(Vec::len) == Some(2))
+                .then_some(p)
+        },
+    )
+    .await;
+    // A new user on the paper's grid, where same-context pairs come quickly.
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    for i in 0..60 {
+        let levels: Vec<f64> = tactician::domain::context::FEATURES
+            .iter()
+            .map(|f| f.levels[rng.random_range(0..f.levels.len())])
+            .collect();
+        let change = rng.random_bool(0.5);
+        let wanted = levels[1] > 30.0;
+        let (status, body) = app
+            .feedback(
+                "new",
+                json!({"event_id": format!("n{i}"), "context": ctx(levels[0], levels[1], levels[2]),
+                       "action": if change { "lane_change" } else { "lane_keep" },
+                       "reward": if change == wanted { 1 } else { -1 }}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+    }
+    let model = app.settled_model("new").await;
+    let prior = &model["training"]["prior"];
+    assert_eq!(
+        prior["population_version"], population["active_version"],
+        "{model}"
+    );
+    assert_eq!(prior["candidates"].as_array().unwrap().len(), 5, "{prior}");
+    app.stop().await;
+}

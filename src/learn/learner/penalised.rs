@@ -93,6 +93,7 @@ impl PenalisedLogistic {
                 learner: self.name(),
                 selection: SelectionMethod::Split,
                 candidates: Vec::new(),
+                prior: None,
             },
             model,
         })

@@ -78,6 +78,7 @@ fn settings() -> SelectionSettings {
         folds: 5,
         validation_fraction: 0.2,
         hyperparams: Hyperparams::default().validate().unwrap(),
+        population_prior: true,
     }
 }
 
@@ -87,7 +88,7 @@ fn a_conjunction_of_thresholds_picks_a_nonlinear_learner() {
     let mut picked = Vec::new();
     for seed in 0..5 {
         let events = answered(180, seed, |[front, rear, _]| rear > 35.0 && front < 60.0);
-        let fitted = select(&events, &settings(), seed).unwrap();
+        let fitted = select(&events, &settings(), seed, None).unwrap();
         picked.push(fitted.report.learner);
         assert!(
             fitted.report.validation_accuracy > 0.85,
@@ -104,7 +105,7 @@ fn a_single_linear_threshold_picks_the_paper_network_by_the_tie_rule() {
     let mut picked = Vec::new();
     for seed in 10..15 {
         let events = answered_on_the_grid(180, seed, |[_, rear, _]| rear > 30.0);
-        let fitted = select(&events, &settings(), seed).unwrap();
+        let fitted = select(&events, &settings(), seed, None).unwrap();
         picked.push(fitted.report.learner);
     }
     let paper = picked.iter().filter(|l| **l == LearnerName::Paper).count();
@@ -116,8 +117,8 @@ fn selection_is_deterministic_bit_for_bit() {
     let events = answered(120, 3, |[front, rear, speed]| {
         rear * 3.6 / speed > 1.2 && front < 70.0
     });
-    let a = select(&events, &settings(), 42).unwrap();
-    let b = select(&events, &settings(), 42).unwrap();
+    let a = select(&events, &settings(), 42, None).unwrap();
+    let b = select(&events, &settings(), 42, None).unwrap();
     assert_eq!(a, b);
     assert_eq!(
         serde_json::to_string(&a.model).unwrap(),
@@ -141,7 +142,7 @@ fn folds_do_not_move_as_data_grows() {
 fn the_paper_method_is_todays_trainer_bit_for_bit() {
     let events = answered(180, 7, |[_, rear, speed]| rear > 20.0 + (speed - 80.0));
     let hp = Hyperparams::default().validate().unwrap();
-    let selected = select(&events, &SelectionSettings::paper(hp, 0.2), 99).unwrap();
+    let selected = select(&events, &SelectionSettings::paper(hp, 0.2), 99, None).unwrap();
     let (training, validation) = split_feedback(&events, 0.2);
     let direct = train(&training, &validation, &hp, 99).unwrap();
     assert_eq!(selected.model, Model::Paper(direct.policy));
@@ -161,7 +162,7 @@ fn under_cv_the_winner_is_refit_on_everything_and_reports_its_cv_accuracy() {
         learners: vec![LearnerName::Additive],
         ..settings()
     };
-    let fitted = select(&events, &settings, 1).unwrap();
+    let fitted = select(&events, &settings, 1, None).unwrap();
     let winner = fitted
         .report
         .candidates
@@ -194,7 +195,7 @@ fn fitted_strength(
 #[test]
 fn a_costly_learner_that_cannot_be_chosen_stops_early_and_is_not_chosen() {
     let events = answered(180, 31, |[front, rear, _]| rear > 35.0 && front < 60.0);
-    let fitted = select(&events, &settings(), 5).unwrap();
+    let fitted = select(&events, &settings(), 5, None).unwrap();
     let paper = fitted
         .report
         .candidates
@@ -208,7 +209,7 @@ fn a_costly_learner_that_cannot_be_chosen_stops_early_and_is_not_chosen() {
         learners: vec![LearnerName::Paper],
         ..settings()
     };
-    let full = select(&events, &alone, 5).unwrap().report.candidates[0];
+    let full = select(&events, &alone, 5, None).unwrap().report.candidates[0];
     assert_eq!(full.folds, 5);
     let best = fitted
         .report
@@ -236,6 +237,7 @@ fn scored(parameters: usize, strength: Option<f64>, accuracy: f64, se: f64) -> S
         parameters,
         complete: true,
         fitted: None,
+        held_out: Vec::new(),
     }
 }
 
@@ -255,4 +257,102 @@ fn the_one_standard_error_rule_prefers_fewer_parameters_then_stronger_regularisa
     ];
     assert_eq!(one_standard_error(&tight), Some(0));
     assert_eq!(one_standard_error(&[]), None);
+}
+
+/// The share of `n` fresh contexts over the paper's ranges on which `model` follows `rule`.
+fn agreement(model: &Model, rule: impl Fn([f64; 3]) -> bool, seed: u64) -> f64 {
+    let fresh = answered(2000, seed, &rule);
+    let hits = fresh
+        .iter()
+        .filter(|(_, f)| {
+            (model.decide(&f.context) == Action::LaneChange) == rule(f.context.values())
+        })
+        .count();
+    hits as f64 / fresh.len() as f64
+}
+
+#[test]
+fn at_twenty_events_the_prior_serves_a_new_user_no_worse_than_the_population() {
+    // A population of similar drivers: a rear-gap threshold between 25 and 40 m and a
+    // front-gap one between 55 and 70 m. The logistic learners only: the paper's trainer at
+    // 20 events often runs to its step cap, slow in a debug build and beside the point here.
+    let rule = |t: u64| {
+        let rear = 25.0 + (t % 7) as f64 * 2.5;
+        let front = 55.0 + (t % 5) as f64 * 3.75;
+        move |[f, r, _]: [f64; 3]| r > rear && f < front
+    };
+    let pooled: Vec<(String, Feedback)> = (0..30)
+        .flat_map(|u| answered(60, 1000 + u, rule(u)))
+        .collect();
+    let logistic = SelectionSettings {
+        learners: vec![LearnerName::Additive, LearnerName::Grid],
+        ..settings()
+    };
+    let population = select(&pooled, &logistic, 8, None).unwrap().model;
+    let prior = Prior {
+        model: population.clone(),
+        version: 3,
+    };
+    let (mut with_prior, mut alone, mut pooled_only, mut weighted) = (0.0, 0.0, 0.0, 0);
+    for user in 0..12 {
+        let events = answered(20, 5000 + user, rule(user + 3));
+        let blended = select(&events, &logistic, user, Some(&prior)).unwrap();
+        let personal = select(&events, &logistic, user, None).unwrap();
+        let record = blended.report.prior.as_ref().expect("a prior was offered");
+        assert_eq!(record.population_version, 3);
+        weighted += usize::from(record.events > 0.0);
+        with_prior += agreement(&blended.model, rule(user + 3), 77 + user);
+        alone += agreement(&personal.model, rule(user + 3), 77 + user);
+        pooled_only += agreement(&population, rule(user + 3), 77 + user);
+    }
+    let (with_prior, alone, pooled_only) = (with_prior / 12.0, alone / 12.0, pooled_only / 12.0);
+    assert!(
+        weighted >= 9,
+        "the prior counted for something in {weighted} of 12 users"
+    );
+    assert!(
+        with_prior >= pooled_only - 0.01 && with_prior > alone,
+        "with the prior {with_prior:.3}, alone {alone:.3}, the population {pooled_only:.3}"
+    );
+}
+
+#[test]
+fn a_prior_is_frozen_into_the_model_and_switched_off_by_the_setting() {
+    let events = answered(60, 4, |[_, rear, _]| rear > 30.0);
+    let population = select(
+        &answered(300, 9, |[_, rear, _]| rear > 32.0),
+        &settings(),
+        1,
+        None,
+    )
+    .unwrap()
+    .model;
+    let prior = Prior {
+        model: population,
+        version: 12,
+    };
+    let off = SelectionSettings {
+        population_prior: false,
+        ..settings()
+    };
+    let unblended = select(&events, &off, 2, Some(&prior)).unwrap();
+    assert!(unblended.report.prior.is_none());
+    assert!(!matches!(unblended.model, Model::Blend(_)));
+    let blended = select(&events, &settings(), 2, Some(&prior)).unwrap();
+    let record = blended.report.prior.clone().unwrap();
+    assert_eq!(record.candidates.len(), PRIOR_EVENTS.len());
+    match &blended.model {
+        Model::Blend(b) => {
+            assert_eq!(b.population, prior.model);
+            assert_eq!(b.population_version, 12);
+            assert_eq!(b.weight, 60.0 / (60.0 + record.events));
+        }
+        other => assert_eq!(record.events, 0.0, "{other:?}"),
+    }
+    let best = record
+        .candidates
+        .iter()
+        .map(|c| c.cv_accuracy)
+        .fold(0.0, f64::max);
+    assert_eq!(blended.report.validation_accuracy, best);
 }

@@ -139,6 +139,23 @@ impl PopulationModels for SqliteStore {
         self.write(RecordPopulation(record)).await
     }
 
+    async fn published_population(&self) -> Result<Option<ServedPolicy>, StoreError> {
+        let row = sqlx::query(
+            "SELECT version, policy FROM population_versions WHERE published = 1
+             ORDER BY version DESC LIMIT 1",
+        )
+        .fetch_optional(&self.pool)
+        .await
+        .during("reading the published population model")?;
+        row.map(|r| {
+            Ok(ServedPolicy {
+                version: r.try_get("version")?,
+                policy: rows::policy(&r)?,
+            })
+        })
+        .transpose()
+    }
+
     async fn population_model(&self) -> Result<PopulationRow, StoreError> {
         let rows = sqlx::query(
             "SELECT version, trained_at, published, verdict, reasons, contributors, fingerprint,

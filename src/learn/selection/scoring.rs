@@ -1,0 +1,246 @@
+//! Scoring candidates on held-out events: the hash split, or K folds.
+
+use super::{CandidateScore, HeldOut, Scored, SelectionSettings, fold_of, standard_error};
+use crate::learn::Feedback;
+use crate::learn::learner::{Fitted, Learner};
+use crate::learn::split::split_feedback;
+use crate::learn::trainer::TrainError;
+
+/// The held-out events of one fold (or of the split) as the candidate fitted without them
+/// answers them.
+fn predict(
+    fitted: &Fitted,
+    held_out: &[(usize, Feedback)],
+    fold: usize,
+    trained_on: usize,
+) -> Vec<HeldOut> {
+    held_out
+        .iter()
+        .map(|(event, f)| {
+            let x = f.context.normalised();
+            HeldOut {
+                event: *event,
+                fold,
+                correct: fitted.model.decide_normalised(&x) == f.implied_action(),
+                preference: fitted.model.preference_normalised(&x),
+                trained_on,
+            }
+        })
+        .collect()
+}
+
+pub(super) fn score_on_split(
+    events: &[(String, Feedback)],
+    settings: &SelectionSettings,
+    learners: &[&'static dyn Learner],
+    seed: u64,
+) -> Result<Vec<Scored>, TrainError> {
+    let (training, validation) = split_feedback(events, settings.validation_fraction);
+    if training.is_empty() {
+        return Err(TrainError::EmptyTrainingSet);
+    }
+    if validation.is_empty() {
+        return Err(TrainError::EmptyValidationSet);
+    }
+    let held: Vec<(usize, Feedback)> = events
+        .iter()
+        .enumerate()
+        .filter(|(_, (id, _))| {
+            crate::learn::split::is_validation(id.as_bytes(), settings.validation_fraction)
+        })
+        .map(|(i, (_, f))| (i, *f))
+        .collect();
+    let n = validation.len() as f64;
+    let mut scored = Vec::new();
+    for learner in learners {
+        let path = learner.fit_path(&training, &validation, &settings.hyperparams, seed);
+        for (strength, fitted) in learner.strengths().iter().zip(path) {
+            let fitted = fitted.ok();
+            let held_out = fitted
+                .as_ref()
+                .map(|f| predict(f, &held, 0, training.len()))
+                .unwrap_or_default();
+            let accuracy = fitted
+                .as_ref()
+                .map(|_| held_out.iter().filter(|h| h.correct).count() as f64 / n);
+            scored.push(Scored {
+                score: CandidateScore {
+                    learner: learner.name(),
+                    strength: *strength,
+                    cv_accuracy: accuracy,
+                    standard_error: accuracy.map(|a| (a * (1.0 - a) / n).sqrt()),
+                    folds: 1,
+                },
+                parameters: learner.parameters(),
+                complete: true,
+                fitted,
+                held_out,
+            });
+        }
+    }
+    Ok(scored)
+}
+
+/// SplitMix64 of the seed and fold: an independent seed for every fold's fit.
+fn fold_seed(seed: u64, fold: usize) -> u64 {
+    let mut z = seed.wrapping_add((fold as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// One fold: its held-out events (with their index in the user's events), the events it
+/// trains on, and those split again by the hash split for a learner that holds out.
+struct Fold {
+    held_out: Vec<(usize, Feedback)>,
+    training: Vec<Feedback>,
+    inner: (Vec<Feedback>, Vec<Feedback>),
+}
+
+/// One candidate's held-out answers, fold by fold.
+#[derive(Default)]
+struct Tally {
+    held_out: Vec<HeldOut>,
+    fold_accuracies: Vec<f64>,
+    failed: bool,
+}
+
+impl Tally {
+    fn correct(&self) -> usize {
+        self.held_out.iter().filter(|h| h.correct).count()
+    }
+}
+
+pub(super) fn score_by_folds(
+    events: &[(String, Feedback)],
+    settings: &SelectionSettings,
+    learners: &[&'static dyn Learner],
+    seed: u64,
+) -> Result<Vec<Scored>, TrainError> {
+    let k = settings.folds.max(2) as usize;
+    let assigned: Vec<usize> = events
+        .iter()
+        .map(|(id, _)| fold_of(id, settings.folds))
+        .collect();
+    let folds: Vec<Fold> = (0..k)
+        .map(|fold| {
+            let (mut held_out, mut identified) = (Vec::new(), Vec::new());
+            for (index, (event, &a)) in events.iter().zip(&assigned).enumerate() {
+                if a == fold {
+                    held_out.push((index, event.1));
+                } else {
+                    identified.push(event.clone());
+                }
+            }
+            Fold {
+                held_out,
+                training: identified.iter().map(|(_, f)| *f).collect(),
+                inner: split_feedback(&identified, settings.validation_fraction),
+            }
+        })
+        .filter(|f| !f.held_out.is_empty() && !f.training.is_empty())
+        .collect();
+    if folds.is_empty() {
+        return Err(if events.is_empty() {
+            TrainError::EmptyTrainingSet
+        } else {
+            TrainError::EmptyValidationSet
+        });
+    }
+    let total: usize = folds.iter().map(|f| f.held_out.len()).sum();
+    let all: Vec<Feedback> = events.iter().map(|(_, f)| *f).collect();
+    // The cheap learners first: their scores let a costly one stop as soon as it cannot
+    // reach them.
+    let mut order: Vec<&'static dyn Learner> = learners.to_vec();
+    order.sort_by_key(|l| l.holds_out());
+    let mut scored = Vec::new();
+    for learner in order {
+        // A learner fitted on all the data as well starts each fold from that fit, which is
+        // the refit if it wins.
+        let whole = (!learner.holds_out())
+            .then(|| learner.fit_path(&all, &[], &settings.hyperparams, seed));
+        let floor = eligibility_floor(&scored);
+        let mut tallies: Vec<Tally> = learner
+            .strengths()
+            .iter()
+            .map(|_| Tally::default())
+            .collect();
+        for (index, fold) in folds.iter().enumerate() {
+            let fold_seed = fold_seed(seed, index);
+            let path = match &whole {
+                Some(near) => learner.fit_path_near(
+                    &fold.training,
+                    &[],
+                    &settings.hyperparams,
+                    fold_seed,
+                    near,
+                ),
+                // A learner that holds out trains as it does on all the data: on the hash
+                // split of the fold's training events, never stopping by the held-out fold.
+                None => learner.fit_path(
+                    &fold.inner.0,
+                    &fold.inner.1,
+                    &settings.hyperparams,
+                    fold_seed,
+                ),
+            };
+            let trained_on = fold.training.len();
+            for (tally, fitted) in tallies.iter_mut().zip(path) {
+                match fitted {
+                    Ok(fitted) => {
+                        let answers = predict(&fitted, &fold.held_out, index, trained_on);
+                        let c = answers.iter().filter(|h| h.correct).count();
+                        tally
+                            .fold_accuracies
+                            .push(c as f64 / fold.held_out.len() as f64);
+                        tally.held_out.extend(answers);
+                    }
+                    Err(_) => tally.failed = true,
+                }
+            }
+            // Stop once no strength can reach the floor even with every remaining answer
+            // right.
+            let hopeless = |t: &Tally| {
+                let best_case = t.correct() + total - t.held_out.len();
+                t.failed || floor.is_some_and(|f| (best_case as f64) < f * total as f64)
+            };
+            if tallies.iter().all(hopeless) {
+                break;
+            }
+        }
+        let mut whole = whole.map(Vec::into_iter);
+        for (strength, tally) in learner.strengths().iter().zip(tallies) {
+            let answered = tally.held_out.len();
+            let accuracy =
+                (!tally.failed && answered > 0).then(|| tally.correct() as f64 / answered as f64);
+            scored.push(Scored {
+                score: CandidateScore {
+                    learner: learner.name(),
+                    strength: *strength,
+                    cv_accuracy: accuracy,
+                    standard_error: accuracy.map(|_| standard_error(&tally.fold_accuracies)),
+                    folds: tally.fold_accuracies.len() as u32,
+                },
+                parameters: learner.parameters(),
+                complete: answered == total,
+                fitted: whole.as_mut().and_then(|w| w.next()).and_then(Result::ok),
+                held_out: tally.held_out,
+            });
+        }
+    }
+    Ok(scored)
+}
+
+/// The accuracy a candidate needs to be eligible under the one-standard-error rule, given
+/// the candidates scored so far.
+fn eligibility_floor(scored: &[Scored]) -> Option<f64> {
+    scored
+        .iter()
+        .filter(|s| s.complete)
+        .filter_map(|s| Some((s.accuracy()?, s.score.standard_error.unwrap_or(0.0))))
+        .fold(None, |best: Option<(f64, f64)>, (a, se)| match best {
+            Some((b, _)) if b >= a => best,
+            _ => Some((a, se)),
+        })
+        .map(|(a, se)| a - se)
+}
