@@ -165,12 +165,12 @@ pub fn select(
         None if refit => fit_on(learner, events, strength, settings, seed)?,
         None => return Err(TrainError::NoCandidate),
     };
-    if let Some(prior) = prior.filter(|_| settings.population_prior) {
-        if let Some((record, blended)) = prior::choose(&scored[winner].held_out, events, prior) {
-            fitted.model = prior::apply(fitted.model, &record, prior);
-            accuracy = blended;
-            fitted.report.prior = Some(record);
-        }
+    if let Some(prior) = prior.filter(|_| settings.population_prior)
+        && let Some((record, blended)) = prior::choose(&scored[winner].held_out, events, prior)
+    {
+        fitted.model = prior::apply(fitted.model, &record, prior);
+        accuracy = blended;
+        fitted.report.prior = Some(record);
     }
     fitted.report.validation_accuracy = accuracy;
     fitted.report.learner = learner.name();
