@@ -7,3 +7,6 @@ ALTER TABLE feedback ADD COLUMN logged_propensity REAL;
 -- form. Rows from before are the paper's network.
 ALTER TABLE model_versions ADD COLUMN learner TEXT NOT NULL DEFAULT 'paper';
 ALTER TABLE population_versions ADD COLUMN learner TEXT NOT NULL DEFAULT 'paper';
+-- The span of the user's events the latest gate run judged (JSON, learn::span::TrainingSpan):
+-- the recent events when the user's tastes changed, else the whole history.
+ALTER TABLE user_state ADD COLUMN span TEXT;

@@ -79,6 +79,10 @@ pub struct ServeArgs {
     /// cross-validation says: `on` or `off`.
     #[arg(long, env = "TACTICIAN_POPULATION_PRIOR", value_enum, default_value_t = Switch::On)]
     pub population_prior: Switch,
+    /// Events of the recent span trained and gated on when a user's tastes changed; 0 always
+    /// uses the whole history.
+    #[arg(long, env = "TACTICIAN_HISTORY_WINDOW", default_value_t = 200)]
+    pub history_window: usize,
     /// Share of each user's feedback held out by the hash split: the validation set under
     /// `split`, the paper trainer's stop-rule set under `cv`.
     #[arg(long, env = "TACTICIAN_VALIDATION_FRACTION", default_value_t = 0.2)]
@@ -281,6 +285,7 @@ impl ServeArgs {
             },
             gate: self.gate(),
             selection,
+            history_window: self.history_window,
             seed: self.training_seed,
             training_threads: self.training_threads.max(1),
             // Only where training shares the machine's CPUs with request threads.

@@ -16,6 +16,7 @@ use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::Verdict;
 use crate::learn::learner::LearnerName;
 use crate::learn::selection::{CandidateScore, PriorRecord, SelectionMethod};
+use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::{CurvePoint, StopReason};
 use crate::store::models::{GateState, VersionRow};
 use crate::store::population::PopulationVersion;
@@ -43,6 +44,9 @@ pub struct GateView {
     pub reasons: Vec<String>,
     /// When it ran.
     pub evaluated_at: Option<Timestamp>,
+    /// The span of events the latest run judged: the whole history, or the recent events
+    /// when the user's tastes changed; null before the first run (and for the population).
+    pub span: Option<TrainingSpan>,
 }
 
 /// Accuracies of a model (fractions).
@@ -75,6 +79,9 @@ pub struct TrainingView {
     /// The learning curve of the (re)fit, at most 100 points; null for a learner without
     /// one (the logistic learners converge in a few Newton steps).
     pub curve: Option<Vec<CurvePoint>>,
+    /// The span of the user's events it was trained on (null for models from before
+    /// spans), with the consistency ratio of the span and of the whole history.
+    pub span: Option<TrainingSpan>,
     /// The population model frozen into this one as its prior: its version, the events it
     /// counts for (chosen on held-out answers) and the personal share; null without one.
     pub prior: Option<PriorRecord>,
@@ -176,6 +183,7 @@ fn gate_view(gate: Option<&GateState>) -> GateView {
         verdict: gate.map(|g| g.verdict),
         reasons: gate.map(|g| g.reasons.clone()).unwrap_or_default(),
         evaluated_at: gate.map(|g| g.evaluated_at),
+        span: gate.and_then(|g| g.span.clone()),
     }
 }
 
@@ -196,6 +204,7 @@ fn training_view(report: &crate::learn::trainer::TrainingReport) -> TrainingView
         stop_reason: report.stop_reason,
         curve: (report.learner == LearnerName::Paper).then(|| report.curve.clone()),
         prior: report.prior.clone(),
+        span: report.span.clone(),
     }
 }
 
@@ -336,6 +345,7 @@ pub async fn population(State(state): State<AppState>) -> Result<Json<Population
         verdict: v.verdict,
         reasons: v.reasons.clone(),
         consistency_ratio: None,
+        span: None,
         evaluated_at: v.trained_at,
     });
     Ok(Json(PopulationModel {

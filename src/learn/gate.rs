@@ -166,6 +166,7 @@ mod tests {
                 selection: SelectionMethod::Split,
                 candidates: Vec::new(),
                 prior: None,
+                span: None,
             },
         })
     }

@@ -6,6 +6,7 @@
 //! - [`selection`]: choosing a learner per user by cross-validation.
 //! - [`trainer`]: gradient ascent on J(θ) with the paper's stop rule; [`hyperparams`]: its
 //!   settings, checked once.
+//! - [`span`]: which of a user's events to train on when their tastes changed.
 //! - [`split`]: the stable, hash-based validation split.
 //! - [`consistency`]: the consistency ratio of a user's feedback.
 //! - [`gate`]: the consistency gate that decides whether a candidate is published.
@@ -23,6 +24,7 @@ pub mod network;
 #[cfg(test)]
 mod properties;
 pub mod selection;
+pub mod span;
 pub mod split;
 pub mod trainer;
 

@@ -18,6 +18,7 @@ use super::hyperparams::{Regularization, ValidHyperparams};
 use super::learner::LearnerName;
 use super::network::{Policy, Sample};
 use super::selection::{CandidateScore, PriorRecord, SelectionMethod};
+use super::span::TrainingSpan;
 use crate::domain::action::Action;
 use crate::domain::context::N_FEATURES;
 
@@ -71,6 +72,9 @@ pub struct TrainingReport {
     /// The population prior blended in, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prior: Option<PriorRecord>,
+    /// The span of the user's events it was trained on; absent for models from before spans.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub span: Option<TrainingSpan>,
 }
 
 /// A candidate model and how it was trained.
@@ -306,6 +310,7 @@ pub fn train(
             selection: SelectionMethod::Split,
             candidates: Vec::new(),
             prior: None,
+            span: None,
         },
         policy,
     })

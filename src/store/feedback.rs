@@ -11,6 +11,8 @@ use crate::domain::ids::{EventId, UserId};
 use crate::domain::policy_source::PolicySource;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
+use crate::learn::model::Model;
+use crate::learn::trainer::TrainingReport;
 
 /// Appending to the feedback log and reading it for retraining.
 #[async_trait]
@@ -27,11 +29,9 @@ pub trait FeedbackLog: Send + Sync {
     async fn retrain_watermark(&self) -> Result<i64, StoreError>;
     /// Moves the watermark up to `seq` (never down); durable once it returns.
     async fn advance_retrain_watermark(&self, seq: i64) -> Result<(), StoreError>;
-    /// The feedback a job covers, in stored order, with event ids; `None` if the user is gone.
-    async fn training_data(
-        &self,
-        job: &RetrainJob,
-    ) -> Result<Option<Vec<(String, Feedback)>>, StoreError>;
+    /// The feedback a job covers, in stored order, with event ids, and the user's published
+    /// model, read together; `None` if the user is gone.
+    async fn training_data(&self, job: &RetrainJob) -> Result<Option<TrainingData>, StoreError>;
     /// A stored event of the user, with the fingerprint of the fields it was sent with.
     async fn stored_feedback(
         &self,
@@ -149,4 +149,24 @@ pub struct LogRead {
     pub read_through: i64,
     /// Whether events above `read_through` were already stored.
     pub more: bool,
+}
+
+/// What a retrain reads about a user.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainingData {
+    /// The feedback in stored order, with event ids.
+    pub events: Vec<(String, Feedback)>,
+    /// When each event happened, in the same order.
+    pub occurred_at: Vec<Timestamp>,
+    /// The published model, if any.
+    pub published: Option<PublishedModel>,
+}
+
+/// A user's published model and how it was trained.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PublishedModel {
+    /// Its parameters.
+    pub model: Model,
+    /// Its training report.
+    pub report: TrainingReport,
 }

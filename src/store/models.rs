@@ -10,6 +10,7 @@ use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
 use crate::learn::gate::Verdict;
 use crate::learn::model::Model;
+use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::TrainingReport;
 
 /// Recording gate runs and reading users' models.
@@ -64,6 +65,8 @@ pub struct GateRecord {
     pub reasons: Vec<String>,
     /// The trained candidate, when step 3 ran.
     pub candidate: Option<(Model, TrainingReport)>,
+    /// The events it judged.
+    pub span: Option<TrainingSpan>,
     /// When the gate ran.
     pub evaluated_at: Timestamp,
 }
@@ -114,6 +117,8 @@ pub struct GateState {
     pub reasons: Vec<String>,
     /// Consistency ratio at that run.
     pub consistency_ratio: Option<f64>,
+    /// The events it judged; `None` for runs from before spans were recorded.
+    pub span: Option<TrainingSpan>,
     /// When it ran.
     pub evaluated_at: Timestamp,
 }

@@ -6,10 +6,9 @@ use std::time::{Duration, Instant};
 use super::schedule::{Claim, Schedule, Settled};
 use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
-use crate::learn::Feedback;
-use crate::learn::consistency::consistency;
 use crate::learn::gate::evaluate;
 use crate::learn::selection::{Prior, select};
+use crate::learn::span::{Published, SpanReason, choose_span};
 use crate::store::StoreError;
 use crate::store::feedback::RetrainJob;
 use crate::store::models::{GateRecord, GateRecorded};
@@ -117,15 +116,35 @@ impl Worker {
         let outcome = self
             .pool
             .run(move || {
-                let feedback: Vec<Feedback> = data.iter().map(|(_, f)| *f).collect();
-                let counts = consistency(&feedback);
-                let outcome = evaluate(feedback.len() as u64, counts, &settings.gate, || {
-                    select(&data, &settings.selection, seed, prior.as_ref())
+                let published = data.published.as_ref().map(|p| Published {
+                    model: &p.model,
+                    accuracy: p.report.validation_accuracy,
+                    span_start: p
+                        .report
+                        .span
+                        .as_ref()
+                        .filter(|s| s.reason != SpanReason::WholeHistory)
+                        .and_then(|s| s.first_event_id.as_deref()),
                 });
-                (feedback.len(), counts, outcome)
+                let choice = choose_span(
+                    &data.events,
+                    settings.history_window,
+                    settings.gate.min_consistency,
+                    settings.gate.min_pairs,
+                    published,
+                );
+                let span = &data.events[choice.start..];
+                let mut outcome = evaluate(span.len() as u64, choice.span, &settings.gate, || {
+                    select(span, &settings.selection, seed, prior.as_ref())
+                });
+                let record = choice.record(&data.events, &data.occurred_at);
+                if let Some(c) = &mut outcome.candidate {
+                    c.report.span = Some(record.clone());
+                }
+                (span.len(), choice.span, record, outcome)
             })
             .await;
-        let (events, counts, outcome) = match outcome {
+        let (events, counts, span, outcome) = match outcome {
             Ok(done) => done,
             Err(failed) => {
                 let error = match failed {
@@ -150,6 +169,7 @@ impl Worker {
             verdict,
             reasons: outcome.reasons,
             candidate: outcome.candidate.map(|c| (c.model, c.report)),
+            span: Some(span),
             evaluated_at: Timestamp::now(),
         };
         let steps = record.candidate.as_ref().map_or(0, |(_, r)| r.steps);

@@ -14,6 +14,8 @@ pub struct WorkerSettings {
     pub gate: GateSettings,
     /// Model selection: the candidate learners, how they are scored, the trainer's settings.
     pub selection: SelectionSettings,
+    /// Recent events trained on when a user's tastes changed; 0: always the whole history.
+    pub history_window: usize,
     /// Base seed of every training.
     pub seed: u64,
     /// Concurrent trainings.

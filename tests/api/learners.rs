@@ -74,12 +74,13 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
 }
 
 /// The schema and rows of the release before learners: no learner column, no logged
-/// propensity, reports without selection keys, migration 6 not applied.
+/// propensity, no span, reports without selection keys, migration 6 not applied.
 const BEFORE_LEARNERS: &str = "
     ALTER TABLE feedback DROP COLUMN logged_propensity;
     ALTER TABLE model_versions DROP COLUMN learner;
     ALTER TABLE population_versions DROP COLUMN learner;
-    UPDATE model_versions SET report = json_remove(report, '$.learner', '$.selection', '$.candidates');
+    ALTER TABLE user_state DROP COLUMN span;
+    UPDATE model_versions SET report = json_remove(report, '$.learner', '$.selection', '$.candidates', '$.span');
     UPDATE population_versions SET report = json_remove(report, '$.learner', '$.selection', '$.candidates');
     DELETE FROM _sqlx_migrations WHERE version = 6;";
 
@@ -223,5 +224,85 @@ async fn a_personal_model_records_the_population_version_of_its_prior() {
         "{model}"
     );
     assert_eq!(prior["candidates"].as_array().unwrap().len(), 5, "{prior}");
+    app.stop().await;
+}
+
+/// Posts `n` events on the paper's grid answered by `wants_change(front, rear, speed)`.
+async fn post_grid_events(
+    app: &crate::helpers::TestApp,
+    user: &str,
+    first: usize,
+    n: usize,
+    seed: u64,
+    wants_change: impl Fn(f64, f64, f64) -> bool,
+) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for i in first..first + n {
+        let v: Vec<f64> = tactician::domain::context::FEATURES
+            .iter()
+            .map(|f| f.levels[rng.random_range(0..f.levels.len())])
+            .collect();
+        let change = rng.random_bool(0.5);
+        let agreed = change == wants_change(v[0], v[1], v[2]);
+        let (status, body) = app
+            .feedback(
+                user,
+                json!({"event_id": format!("g{i}"), "context": ctx(v[0], v[1], v[2]),
+                       "action": if change { "lane_change" } else { "lane_keep" },
+                       "reward": if agreed { 1 } else { -1 }}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+    }
+}
+
+/// Share of the 90 grid contexts on which the user's decisions follow `wants_change`.
+async fn grid_agreement(
+    app: &crate::helpers::TestApp,
+    user: &str,
+    wants_change: impl Fn(f64, f64, f64) -> bool,
+) -> f64 {
+    let [front, rear, speed] = [0, 1, 2].map(|f| tactician::domain::context::FEATURES[f].levels);
+    let (mut hits, mut total) = (0, 0);
+    for &f in front {
+        for &r in rear {
+            for &s in speed {
+                let d = app.decide(user, ctx(f, r, s), false).await;
+                hits += usize::from((d["action"] == "lane_change") == wants_change(f, r, s));
+                total += 1;
+            }
+        }
+    }
+    hits as f64 / total as f64
+}
+
+/// Whether a user wants a lane change at (front gap, rear gap, rear speed).
+type Rule = fn(f64, f64, f64) -> bool;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn after_a_change_of_taste_the_user_is_trained_on_the_recent_span() {
+    let app = spawn_app().await;
+    let old = |_: f64, rear: f64, _: f64| rear > 30.0;
+    let changes: [(&str, Rule); 2] = [
+        // Conservative to assertive: a lane change wherever the old rule kept the lane too.
+        ("reversal", |_, rear, _| rear > 10.0),
+        // One threshold moves: the rear gap needed rises from 30 to 45 m.
+        ("shift", |_, rear, _| rear > 45.0),
+    ];
+    for (i, (user, new)) in changes.iter().enumerate() {
+        post_grid_events(&app, user, 0, 180, 60 + i as u64, old).await;
+        let before = app.settled_model(user).await;
+        assert_eq!(before["status"], "active", "{user}: {before}");
+        assert_eq!(before["training"]["span"]["reason"], "whole_history");
+        post_grid_events(&app, user, 180, 120, 70 + i as u64, new).await;
+        let after = app.settled_model(user).await;
+        assert_eq!(after["gate"]["verdict"], "passed", "{user}: {after}");
+        let span = &after["training"]["span"];
+        assert_ne!(span["reason"], "whole_history", "{user}: {span}");
+        assert!(span["events"].as_u64().unwrap() <= 140, "{user}: {span}");
+        assert_eq!(after["gate"]["span"], *span);
+        let agreement = grid_agreement(&app, user, new).await;
+        assert!(agreement >= 0.85, "{user}: {agreement} on the new rule");
+    }
     app.stop().await;
 }

@@ -94,6 +94,7 @@ impl PenalisedLogistic {
                 selection: SelectionMethod::Split,
                 candidates: Vec::new(),
                 prior: None,
+                span: None,
             },
             model,
         })

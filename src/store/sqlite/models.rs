@@ -88,15 +88,16 @@ impl WriteJob for RecordGate {
         // of the two is the new latest whether or not this run trained a candidate.
         sqlx::query(
             "INSERT INTO user_state (user_id, active_version, latest_version, verdict, reasons,
-                 gate_passed, contributes, consistency_ratio, trained_through, evaluated_at)
-             VALUES (?, ?, COALESCE(?, 0), ?, ?, ?, ?, ?, ?, ?)
+                 gate_passed, contributes, consistency_ratio, trained_through, evaluated_at, span)
+             VALUES (?, ?, COALESCE(?, 0), ?, ?, ?, ?, ?, ?, ?, ?)
              ON CONFLICT (user_id) DO UPDATE SET
                  active_version = COALESCE(excluded.active_version, active_version),
                  latest_version = MAX(latest_version, excluded.latest_version),
                  verdict = excluded.verdict, reasons = excluded.reasons,
                  gate_passed = excluded.gate_passed, contributes = excluded.contributes,
                  consistency_ratio = excluded.consistency_ratio,
-                 trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at",
+                 trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at,
+                 span = excluded.span",
         )
         .bind(user)
         .bind(published_version)
@@ -108,6 +109,7 @@ impl WriteJob for RecordGate {
         .bind(r.consistency_ratio)
         .bind(r.job.covered_seq)
         .bind(r.evaluated_at.to_rfc3339())
+        .bind(r.span.as_ref().map(rows::to_json))
         .execute(&mut *conn)
         .await?;
         if let Some(v) = version {
@@ -141,7 +143,7 @@ impl Models for SqliteStore {
         let mut tx = self.pool.begin().await.during("reading a user's model")?;
         let state = sqlx::query(
             "SELECT s.active_version, COALESCE(s.latest_version, 0) AS latest_version, s.verdict,
-                    s.reasons, s.consistency_ratio, s.evaluated_at,
+                    s.reasons, s.consistency_ratio, s.evaluated_at, s.span,
                     (SELECT COUNT(*) FROM feedback f WHERE f.user_id = u.user_id) AS feedback_events,
                     EXISTS (SELECT 1 FROM feedback f WHERE f.user_id = u.user_id
                         AND f.seq > COALESCE(s.trained_through, 0)) AS pending

@@ -107,6 +107,10 @@ pub fn gate_state(row: &SqliteRow) -> Result<Option<GateState>, StoreError> {
         verdict: verdict(&verdict_text)?,
         reasons: serde_json::from_str(reasons.as_deref().unwrap_or("[]")).map_err(corrupt)?,
         consistency_ratio: row.try_get("consistency_ratio")?,
+        span: row
+            .try_get::<Option<String>, _>("span")?
+            .map(|text| serde_json::from_str(&text).map_err(corrupt))
+            .transpose()?,
         evaluated_at: Timestamp::parse(evaluated.as_deref().unwrap_or("")).map_err(corrupt)?,
     }))
 }

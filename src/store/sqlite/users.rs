@@ -241,7 +241,7 @@ impl Users for SqliteStore {
         limit: u32,
     ) -> Result<Vec<UserSummaryRow>, StoreError> {
         let rows = sqlx::query(
-            "SELECT u.user_id, s.verdict, s.reasons, s.consistency_ratio, s.evaluated_at,
+            "SELECT u.user_id, s.verdict, s.reasons, s.consistency_ratio, s.evaluated_at, s.span,
                     (SELECT COUNT(*) FROM feedback f WHERE f.user_id = u.user_id) AS feedback_events,
                     v.version, v.trained_at, v.published, v.verdict AS v_verdict, v.reasons AS v_reasons,
                     v.feedback_events AS v_events, v.consistency_ratio AS v_ratio, v.policy, v.report

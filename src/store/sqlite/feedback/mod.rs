@@ -17,7 +17,9 @@ use crate::domain::ids::{EventId, UserId};
 use crate::domain::policy_source::PolicySource;
 use crate::learn::Feedback;
 use crate::store::error::During;
-use crate::store::feedback::{LogRead, NewFeedback, RetrainJob, StoredFeedback, UntrainedEvent};
+use crate::store::feedback::{
+    LogRead, NewFeedback, PublishedModel, RetrainJob, StoredFeedback, TrainingData, UntrainedEvent,
+};
 use crate::store::{Appended, FeedbackLog, StoreError};
 
 /// The untrained events in a range of the log: a walk of the feedback table's rowids, with
@@ -133,10 +135,7 @@ impl FeedbackLog for SqliteStore {
         self.write(AdvanceWatermark(seq)).await
     }
 
-    async fn training_data(
-        &self,
-        job: &RetrainJob,
-    ) -> Result<Option<Vec<(String, Feedback)>>, StoreError> {
+    async fn training_data(&self, job: &RetrainJob) -> Result<Option<TrainingData>, StoreError> {
         let read = async {
             let mut tx = self.pool.begin().await?;
             let alive = sqlx::query("SELECT 1 FROM users WHERE user_id = ? AND incarnation = ?")
@@ -150,22 +149,31 @@ impl FeedbackLog for SqliteStore {
             }
             let rows = sqlx::query(
                 "SELECT event_id, front_gap_m, rear_gap_m, rear_speed_kph, action, reward,
-                        logged_propensity
+                        logged_propensity, occurred_at
                  FROM feedback WHERE user_id = ? AND seq <= ? ORDER BY seq",
             )
             .bind(job.user_id.as_str())
             .bind(job.covered_seq)
             .fetch_all(&mut *tx)
             .await?;
+            let published = sqlx::query(
+                "SELECT v.policy, v.report FROM user_state s
+                 JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
+                 WHERE s.user_id = ?",
+            )
+            .bind(job.user_id.as_str())
+            .fetch_optional(&mut *tx)
+            .await?;
             tx.commit().await?;
-            Ok::<_, sqlx::Error>(Some(rows))
+            Ok::<_, sqlx::Error>(Some((rows, published)))
         };
-        let Some(rows) = read.await.during("reading a user's training data")? else {
+        let Some((rows, published)) = read.await.during("reading a user's training data")? else {
             return Ok(None);
         };
-        let mut out = Vec::with_capacity(rows.len());
+        let mut events = Vec::with_capacity(rows.len());
+        let mut occurred_at = Vec::with_capacity(rows.len());
         for row in &rows {
-            out.push((
+            events.push((
                 row.try_get("event_id")?,
                 Feedback {
                     context: rows::context(row)?,
@@ -174,8 +182,21 @@ impl FeedbackLog for SqliteStore {
                     propensity: row.try_get("logged_propensity")?,
                 },
             ));
+            occurred_at.push(rows::timestamp(row, "occurred_at")?);
         }
-        Ok(Some(out))
+        let published = published
+            .map(|r| {
+                Ok::<_, StoreError>(PublishedModel {
+                    model: rows::policy(&r)?,
+                    report: rows::json(&r, "report")?,
+                })
+            })
+            .transpose()?;
+        Ok(Some(TrainingData {
+            events,
+            occurred_at,
+            published,
+        }))
     }
 
     async fn stored_feedback(
