@@ -5,6 +5,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 pub use crate::config::ServeArgs;
 use crate::learn::hyperparams::Hyperparams;
+use crate::learn::selection::SelectionSettings;
 use crate::sim::reproduce::{Experiment, render_table, run};
 
 /// Tactician: personalised lane-change initiation, learned from each user's yes/no feedback.
@@ -133,23 +134,69 @@ pub struct ReproduceArgs {
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
+    /// Which protocol: the paper's (its method, then the default settings), a fleet beyond
+    /// it, or drivers whose tastes change (the last two use `--seed-base` as their seed).
+    #[arg(long, value_enum, default_value_t = Protocol::Paper)]
+    pub protocol: Protocol,
+}
+
+/// The protocols of `reproduce`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Protocol {
+    /// The paper's subjects and protocol.
+    Paper,
+    /// Fleet-like logging over many drivers and rule families, and the gate study.
+    Fleet,
+    /// Drivers whose rule changes after 180 events.
+    Drift,
 }
 
 /// Runs `reproduce`, printing the report to stdout and a progress bar to stderr.
 pub fn reproduce(args: &ReproduceArgs) -> Result<(), Box<dyn std::error::Error>> {
     let hyperparams = Hyperparams::default().validate()?;
-    let experiment = Experiment::paper(args.seeds, args.seed_base, hyperparams);
-    let total = args.seeds * experiment.subjects.len() as u64;
-    let bar = ProgressBar::new(total).with_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} subject runs")?
-            .progress_chars("=> "),
-    );
-    bar.set_message("reproducing");
-    let report = run(&experiment, &|| bar.inc(1));
-    bar.finish_and_clear();
-    match args.format {
-        Format::Table => print!("{}", render_table(&report)),
-        Format::Json => println!("{}", serde_json::to_string_pretty(&report)?),
+    let print = |table: String, json: String| match args.format {
+        Format::Table => print!("{table}"),
+        Format::Json => println!("{json}"),
+    };
+    match args.protocol {
+        Protocol::Paper => {
+            let experiment = Experiment::paper(args.seeds, args.seed_base, hyperparams);
+            let defaults = Experiment {
+                selection: SelectionSettings {
+                    population_prior: false,
+                    ..crate::sim::fleet::defaults(hyperparams)
+                },
+                ..experiment.clone()
+            };
+            let total = 2 * args.seeds * experiment.subjects.len() as u64;
+            let bar = ProgressBar::new(total).with_style(
+                ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} subject runs")?
+                    .progress_chars("=> "),
+            );
+            bar.set_message("reproducing");
+            let mut report = run(&experiment, &|| bar.inc(1));
+            report.default_settings = Some(Box::new(run(&defaults, &|| bar.inc(1))));
+            bar.finish_and_clear();
+            print(
+                render_table(&report),
+                serde_json::to_string_pretty(&report)?,
+            );
+        }
+        Protocol::Fleet => {
+            let report = crate::sim::fleet::run(args.seed_base, hyperparams);
+            print(
+                crate::sim::fleet::render(&report),
+                serde_json::to_string_pretty(&report)?,
+            );
+        }
+        Protocol::Drift => {
+            let settings = crate::sim::fleet::defaults(hyperparams);
+            let report = crate::sim::drift::run(args.seed_base, &settings, 200);
+            print(
+                crate::sim::drift::render(&report),
+                serde_json::to_string_pretty(&report)?,
+            );
+        }
     }
     Ok(())
 }

@@ -5,11 +5,11 @@
 //!
 //! - the recent `window` events are consistent and the whole history is not
 //!   (`recent_consistent`), or
-//! - the published model gets the latest events wrong more often than its held-out accuracy
-//!   allows (`disagreement`): the span starts where the excess of errors is most
+//! - the published model gets the latest events wrong more often than the events before
+//!   them (`disagreement`): the span starts where the excess of errors is most
 //!   significant, or
-//! - the published model was itself trained on a recent span (`continued`): its span goes
-//!   on, capped at the window, so a retrain does not fall back to the old events.
+//! - the published model, or the latest verdict, was on a recent span (`continued`): the
+//!   span goes on, capped at the window, so a retrain does not fall back to the old events.
 
 use serde::{Deserialize, Serialize};
 
@@ -18,10 +18,11 @@ use super::consistency::{Consistency, consistency};
 use super::model::Model;
 use crate::domain::timestamp::Timestamp;
 
-/// Fewest events after a change point the disagreement test looks at.
-const MIN_CHANGE_EVENTS: usize = 10;
-/// The z-score of excess errors that counts as a change (one-sided, over every start in the
-/// window; about 1 in 4 000 for one start).
+/// Fewest events on each side of a change point the disagreement test looks at: a few
+/// errors in a handful of events are noise, and a shorter span would not pass the gate.
+const MIN_CHANGE_EVENTS: usize = 30;
+/// The z-score of excess errors that counts as a change (one-sided; about 1 in 4 000 for
+/// one start, and the window has up to 170).
 const CHANGE_Z: f64 = 3.5;
 
 /// Why a span was chosen.
@@ -97,12 +98,16 @@ impl SpanChoice {
 }
 
 /// Chooses the span to train and gate on; `window` 0 always takes the whole history.
+/// `previous` is the first event of the recent span the latest gate run judged, if it
+/// judged one: that span goes on while no model trained on it is published yet, so the
+/// disagreement of the old model cannot move its start on every retrain.
 pub fn choose_span(
     events: &[(String, Feedback)],
     window: usize,
     min_consistency: f64,
     min_pairs: u64,
     published: Option<Published<'_>>,
+    previous: Option<&str>,
 ) -> SpanChoice {
     let whole = consistency(events.iter().map(|(_, f)| f));
     let n = events.len();
@@ -129,14 +134,20 @@ pub fn choose_span(
             consider(window_start, SpanReason::RecentConsistent);
         }
     }
+    let find = |id: &str| events.iter().position(|(e, _)| e == id);
+    let previous_start = previous.and_then(find);
+    if let Some(start) = previous_start {
+        consider(start.max(window_start), SpanReason::Continued);
+    }
     if let Some(p) = published {
-        if let Some(start) = p
-            .span_start
-            .and_then(|id| events.iter().position(|(e, _)| e == id))
-        {
+        let published_start = p.span_start.and_then(find);
+        if let Some(start) = published_start {
             consider(start.max(window_start), SpanReason::Continued);
         }
-        if let Some(start) = change_point(events, window_start, p) {
+        // Against a model older than the span being judged, a disagreement is the change
+        // that span already follows.
+        let current = previous_start.is_none() || previous_start == published_start;
+        if current && let Some(start) = change_point(events, window_start, p) {
             consider(start, SpanReason::Disagreement);
         }
     }
@@ -151,35 +162,43 @@ pub fn choose_span(
     }
 }
 
-/// The start, at or after `from`, after which the published model's errors exceed its
-/// held-out error rate most significantly, if that excess counts as a change.
+/// The start, at or after `from`, after which the published model's error rate exceeds its
+/// error rate on the events before most significantly (a two-proportion z-test), if that
+/// excess counts as a change. The model was trained on most events on both sides, so its
+/// fit to the old events is the baseline; its held-out accuracy is not, since a model
+/// retrained on a mix of old and new answers has already lost accuracy to the change.
 fn change_point(
     events: &[(String, Feedback)],
     from: usize,
     published: Published<'_>,
 ) -> Option<usize> {
     let n = events.len();
-    if n < from + MIN_CHANGE_EVENTS {
+    if n < MIN_CHANGE_EVENTS * 2 {
         return None;
     }
-    let error_rate = (1.0 - published.accuracy).clamp(0.02, 0.5);
-    let wrong: Vec<bool> = events[from..]
+    let wrong: Vec<bool> = events
         .iter()
         .map(|(_, f)| published.model.decide(&f.context) != f.implied_action())
         .collect();
-    // Errors from each start to the end, walking back from the end.
-    let mut errors_after = 0usize;
+    let total_errors = wrong.iter().filter(|w| **w).count() as f64;
+    let mut errors_after = 0.0;
     let mut best: Option<(f64, usize)> = None;
-    for (offset, &w) in wrong.iter().enumerate().rev() {
-        errors_after += usize::from(w);
-        let m = (wrong.len() - offset) as f64;
-        if (m as usize) < MIN_CHANGE_EVENTS {
+    for start in (from.max(MIN_CHANGE_EVENTS)..n).rev() {
+        errors_after += f64::from(u8::from(wrong[start]));
+        let after = (n - start) as f64;
+        if after < MIN_CHANGE_EVENTS as f64 {
             continue;
         }
-        let expected = m * error_rate;
-        let z = (errors_after as f64 - expected) / (expected * (1.0 - error_rate)).sqrt();
+        let before = start as f64;
+        let pooled = total_errors / n as f64;
+        let spread = (pooled * (1.0 - pooled) * (1.0 / before + 1.0 / after)).sqrt();
+        // With no error anywhere there is nothing to test.
+        if spread == 0.0 {
+            continue;
+        }
+        let z = (errors_after / after - (total_errors - errors_after) / before) / spread;
         if best.is_none_or(|(b, _)| z > b) {
-            best = Some((z, from + offset));
+            best = Some((z, start));
         }
     }
     best.filter(|(z, _)| *z >= CHANGE_Z).map(|(_, start)| start)

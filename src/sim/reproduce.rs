@@ -101,6 +101,13 @@ pub struct Report {
     pub customized_mean: Option<MeanSd>,
     /// Mean of the off-diagonal cells.
     pub non_customized_mean: Option<MeanSd>,
+    /// The ceiling: each kept subject's own noiseless rule on its test set (the test set is
+    /// the subject's noisy designations), averaged like the diagonal.
+    pub oracle_mean: Option<MeanSd>,
+    /// The same protocol under the service's default settings (learners chosen by
+    /// cross-validation), when it was run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_settings: Option<Box<Report>>,
 }
 
 /// One subject in one seed.
@@ -108,10 +115,12 @@ struct Outcome {
     ratio: Option<f64>,
     model: Option<Model>,
     test_set: Vec<Demonstration>,
+    /// The subject's noiseless rule on its test set.
+    oracle: f64,
 }
 
 /// SplitMix64 of the seed, subject and purpose: independent streams for every run.
-fn derive(seed: u64, subject: usize, purpose: u64) -> u64 {
+pub(crate) fn derive(seed: u64, subject: usize, purpose: u64) -> u64 {
     let mut z = seed
         .wrapping_add((subject as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
         .wrapping_add(purpose.wrapping_mul(0xD1B5_4A32_D192_ED03));
@@ -128,7 +137,13 @@ fn run_subject(exp: &Experiment, seed: u64, index: usize) -> Outcome {
     let outcome = evaluate(feedback.len() as u64, counts, &exp.gate, || {
         select(&feedback, &exp.selection, derive(seed, index, 1), None)
     });
+    let oracle = test_set
+        .iter()
+        .filter(|d| subject.preference(&d.context) == d.action)
+        .count() as f64
+        / test_set.len().max(1) as f64;
     Outcome {
+        oracle,
         ratio: counts.ratio(),
         model: (outcome.verdict == Verdict::Passed)
             .then_some(outcome.candidate)
@@ -198,8 +213,10 @@ fn summarise(exp: &Experiment, per_seed: &[Vec<Outcome>]) -> Report {
 
     let k = kept.len();
     let mut cells: Vec<Vec<Vec<f64>>> = vec![vec![Vec::new(); k]; k];
-    let (mut customized, mut non_customized) = (Vec::new(), Vec::new());
+    let (mut customized, mut non_customized, mut oracle) = (Vec::new(), Vec::new(), Vec::new());
     for outcomes in per_seed {
+        let kept_oracle: Vec<f64> = kept.iter().map(|&i| outcomes[i].oracle).collect();
+        oracle.extend(crate::learn::evaluation::mean(&kept_oracle));
         let tests: Vec<&[Demonstration]> =
             kept.iter().map(|&i| &outcomes[i].test_set[..]).collect();
         let models: Vec<Option<&Model>> =
@@ -225,6 +242,8 @@ fn summarise(exp: &Experiment, per_seed: &[Vec<Outcome>]) -> Report {
             .collect(),
         customized_mean: MeanSd::of(&customized),
         non_customized_mean: MeanSd::of(&non_customized),
+        oracle_mean: MeanSd::of(&oracle),
+        default_settings: None,
     }
 }
 
@@ -283,5 +302,29 @@ pub fn render_table(report: &Report) -> String {
         "non-customized mean  {}   (paper 0.757)",
         show(report.non_customized_mean)
     );
+    if let Some(d) = &report.default_settings {
+        let gated: Vec<&str> = d
+            .subjects
+            .iter()
+            .filter(|s| s.gated)
+            .map(|s| s.name.as_str())
+            .collect();
+        let _ = writeln!(
+            out,
+            "\nThe default settings (learners chosen by cross-validation; gated: {})",
+            if gated.is_empty() {
+                "none".to_string()
+            } else {
+                gated.join(", ")
+            }
+        );
+        let _ = writeln!(out, "customized mean      {}", show(d.customized_mean));
+        let _ = writeln!(out, "non-customized mean  {}", show(d.non_customized_mean));
+        let _ = writeln!(
+            out,
+            "the subjects' own noiseless rules on their test sets: {}",
+            show(d.oracle_mean)
+        );
+    }
     out
 }

@@ -12,6 +12,7 @@ use crate::domain::policy_source::PolicySource;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
 use crate::learn::model::Model;
+use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::TrainingReport;
 
 /// Appending to the feedback log and reading it for retraining.
@@ -160,6 +161,8 @@ pub struct TrainingData {
     pub occurred_at: Vec<Timestamp>,
     /// The published model, if any.
     pub published: Option<PublishedModel>,
+    /// The span the latest gate run judged, if it recorded one.
+    pub latest_span: Option<TrainingSpan>,
 }
 
 /// A user's published model and how it was trained.

@@ -132,6 +132,10 @@ impl Worker {
                     settings.gate.min_consistency,
                     settings.gate.min_pairs,
                     published,
+                    data.latest_span
+                        .as_ref()
+                        .filter(|s| s.reason != SpanReason::WholeHistory)
+                        .and_then(|s| s.first_event_id.as_deref()),
                 );
                 let span = &data.events[choice.start..];
                 let mut outcome = evaluate(span.len() as u64, choice.span, &settings.gate, || {

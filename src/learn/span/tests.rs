@@ -78,9 +78,9 @@ fn without_a_window_or_a_change_the_whole_history_is_used() {
         accuracy: 0.95,
         span_start: None,
     };
-    let choice = choose_span(&history, 200, 0.6, 10, Some(published));
+    let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
     assert_eq!((choice.start, choice.reason), (0, SpanReason::WholeHistory));
-    let off = choose_span(&history, 0, 0.6, 10, Some(published));
+    let off = choose_span(&history, 0, 0.6, 10, Some(published), None);
     assert_eq!(off.start, 0);
 }
 
@@ -94,7 +94,7 @@ fn a_reversal_is_found_where_it_happened() {
         accuracy: 0.95,
         span_start: None,
     };
-    let choice = choose_span(&history, 200, 0.6, 10, Some(published));
+    let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
     assert_eq!(choice.reason, SpanReason::Disagreement);
     assert!(
         (175..=190).contains(&choice.start),
@@ -115,7 +115,7 @@ fn a_small_shift_of_one_threshold_is_found_once_enough_events_disagree() {
         accuracy: 0.97,
         span_start: None,
     };
-    let choice = choose_span(&history, 200, 0.6, 10, Some(published));
+    let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
     assert_eq!(choice.reason, SpanReason::Disagreement, "{choice:?}");
     assert!(
         (150..=215).contains(&choice.start),
@@ -141,10 +141,10 @@ fn a_published_recent_span_goes_on_capped_at_the_window() {
         accuracy: 0.95,
         span_start: Some("e180"),
     };
-    let choice = choose_span(&history, 200, 0.6, 10, Some(published));
+    let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
     assert_eq!(choice.reason, SpanReason::Continued);
     assert_eq!(choice.start, 430 - 200);
-    let short = choose_span(&history[..300], 200, 0.6, 10, Some(published));
+    let short = choose_span(&history[..300], 200, 0.6, 10, Some(published), None);
     assert_eq!((short.start, short.reason), (180, SpanReason::Continued));
 }
 
@@ -154,7 +154,7 @@ fn recent_consistent_events_after_inconsistent_ones_are_trained_on_alone() {
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let mut history = events(600, 0, 9, |_| rng.random_bool(0.5));
     history.extend(events(200, 600, 10, old));
-    let choice = choose_span(&history, 200, 0.6, 10, None);
+    let choice = choose_span(&history, 200, 0.6, 10, None, None);
     assert_eq!(
         (choice.start, choice.reason),
         (600, SpanReason::RecentConsistent)
@@ -163,4 +163,19 @@ fn recent_consistent_events_after_inconsistent_ones_are_trained_on_alone() {
     assert_eq!(record.events, 200);
     assert_eq!(record.first_event_id.as_deref(), Some("e600"));
     assert!(record.consistency_ratio > record.whole_consistency_ratio);
+}
+
+#[test]
+fn a_recent_span_not_yet_published_goes_on_while_the_old_model_still_disagrees() {
+    let mut history = events(180, 0, 11, old);
+    history.extend(events(40, 180, 12, reversed));
+    let model = rear_threshold(30.0);
+    let published = Published {
+        model: &model,
+        accuracy: 0.95,
+        span_start: None,
+    };
+    // The latest verdict judged the span from e185 (collecting, say): it goes on.
+    let choice = choose_span(&history, 200, 0.6, 10, Some(published), Some("e185"));
+    assert_eq!((choice.start, choice.reason), (185, SpanReason::Continued));
 }

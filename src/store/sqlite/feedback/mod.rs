@@ -156,18 +156,18 @@ impl FeedbackLog for SqliteStore {
             .bind(job.covered_seq)
             .fetch_all(&mut *tx)
             .await?;
-            let published = sqlx::query(
-                "SELECT v.policy, v.report FROM user_state s
-                 JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
+            let state = sqlx::query(
+                "SELECT s.span, v.policy, v.report FROM user_state s
+                 LEFT JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
                  WHERE s.user_id = ?",
             )
             .bind(job.user_id.as_str())
             .fetch_optional(&mut *tx)
             .await?;
             tx.commit().await?;
-            Ok::<_, sqlx::Error>(Some((rows, published)))
+            Ok::<_, sqlx::Error>(Some((rows, state)))
         };
-        let Some((rows, published)) = read.await.during("reading a user's training data")? else {
+        let Some((rows, state)) = read.await.during("reading a user's training data")? else {
             return Ok(None);
         };
         let mut events = Vec::with_capacity(rows.len());
@@ -184,18 +184,23 @@ impl FeedbackLog for SqliteStore {
             ));
             occurred_at.push(rows::timestamp(row, "occurred_at")?);
         }
-        let published = published
-            .map(|r| {
-                Ok::<_, StoreError>(PublishedModel {
-                    model: rows::policy(&r)?,
-                    report: rows::json(&r, "report")?,
-                })
-            })
-            .transpose()?;
+        let (mut published, mut latest_span) = (None, None);
+        if let Some(r) = &state {
+            if r.try_get::<Option<String>, _>("policy")?.is_some() {
+                published = Some(PublishedModel {
+                    model: rows::policy(r)?,
+                    report: rows::json(r, "report")?,
+                });
+            }
+            if r.try_get::<Option<String>, _>("span")?.is_some() {
+                latest_span = Some(rows::json(r, "span")?);
+            }
+        }
         Ok(Some(TrainingData {
             events,
             occurred_at,
             published,
+            latest_span,
         }))
     }
 
