@@ -32,7 +32,12 @@ async fn subjects_get_personal_models_that_beat_the_population_model_and_the_inc
         assert_eq!(model["demonstrations"], 48);
         assert!(model["gate"]["passed"].as_bool().unwrap());
         assert!(model["accuracy"]["validation"].as_f64().unwrap() >= 0.7);
-        assert!(model["training"]["curve"].as_array().unwrap().len() <= 100);
+        let training = &model["training"];
+        match training["learner"].as_str() {
+            Some("paper") => assert!(training["curve"].as_array().unwrap().len() <= 100),
+            Some("additive" | "grid") => assert!(training["curve"].is_null(), "{training}"),
+            other => panic!("{name}: learner {other:?}"),
+        }
     }
     let gated = app.settled_model("s4").await;
     assert_eq!(gated["status"], "gated", "{gated}");
