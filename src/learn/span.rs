@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::Feedback;
 use super::consistency::{Consistency, consistency};
 use super::model::Model;
+use super::trainer::TrainingReport;
 use crate::domain::timestamp::Timestamp;
 
 /// Fewest events on each side of a change point the disagreement test looks at: a few
@@ -44,10 +45,24 @@ pub enum SpanReason {
 pub struct Published<'a> {
     /// Its parameters.
     pub model: &'a Model,
-    /// Its held-out (validation) accuracy.
-    pub accuracy: f64,
     /// The first event of the recent span it was trained on; `None` for the whole history.
     pub span_start: Option<&'a str>,
+}
+
+impl<'a> Published<'a> {
+    /// A published model and the report it was trained with.
+    pub fn of(model: &'a Model, report: &'a TrainingReport) -> Self {
+        Self {
+            model,
+            span_start: recent_start(report.span.as_ref()),
+        }
+    }
+}
+
+/// The first event of `span` when it is a recent one; `None` for the whole history.
+pub fn recent_start(span: Option<&TrainingSpan>) -> Option<&str> {
+    span.filter(|s| s.reason != SpanReason::WholeHistory)
+        .and_then(|s| s.first_event_id.as_deref())
 }
 
 /// The chosen span: `events[start..]`.

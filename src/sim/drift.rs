@@ -134,16 +134,9 @@ fn follow(
     let mut snapshots = Vec::new();
     for end in (RETRAIN_EVERY..=last).step_by(RETRAIN_EVERY) {
         let data = &events[..end];
-        let view = published.as_ref().map(|p| Published {
-            model: &p.model,
-            accuracy: p.report.validation_accuracy,
-            span_start: p
-                .report
-                .span
-                .as_ref()
-                .filter(|s| s.reason != SpanReason::WholeHistory)
-                .and_then(|s| s.first_event_id.as_deref()),
-        });
+        let view = published
+            .as_ref()
+            .map(|p| Published::of(&p.model, &p.report));
         let choice = choose_span(
             data,
             history_window,

@@ -158,32 +158,12 @@ pub fn run(exp: &Experiment, tick: &(dyn Fn() + Sync)) -> Report {
     let seeds: Vec<u64> = (0..exp.seeds)
         .map(|k| exp.seed_base.wrapping_add(k))
         .collect();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let chunk = seeds.len().div_ceil(threads).max(1);
-    let per_seed: Vec<Vec<Outcome>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = seeds
-            .chunks(chunk)
-            .map(|part| {
-                scope.spawn(move || {
-                    part.iter()
-                        .map(|&seed| {
-                            (0..exp.subjects.len())
-                                .map(|i| {
-                                    let outcome = run_subject(exp, seed, i);
-                                    tick();
-                                    outcome
-                                })
-                                .collect::<Vec<_>>()
-                        })
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| {
-                h.join()
-                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+    let per_seed: Vec<Vec<Outcome>> = super::parallel_map(&seeds, |&seed| {
+        (0..exp.subjects.len())
+            .map(|i| {
+                let outcome = run_subject(exp, seed, i);
+                tick();
+                outcome
             })
             .collect()
     });

@@ -8,7 +8,7 @@ use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
 use crate::learn::gate::evaluate;
 use crate::learn::selection::{Prior, select};
-use crate::learn::span::{Published, SpanReason, choose_span};
+use crate::learn::span::{Published, choose_span, recent_start};
 use crate::store::StoreError;
 use crate::store::feedback::RetrainJob;
 use crate::store::models::{GateRecord, GateRecorded};
@@ -116,26 +116,17 @@ impl Worker {
         let outcome = self
             .pool
             .run(move || {
-                let published = data.published.as_ref().map(|p| Published {
-                    model: &p.model,
-                    accuracy: p.report.validation_accuracy,
-                    span_start: p
-                        .report
-                        .span
-                        .as_ref()
-                        .filter(|s| s.reason != SpanReason::WholeHistory)
-                        .and_then(|s| s.first_event_id.as_deref()),
-                });
+                let published = data
+                    .published
+                    .as_ref()
+                    .map(|p| Published::of(&p.model, &p.report));
                 let choice = choose_span(
                     &data.events,
                     settings.history_window,
                     settings.gate.min_consistency,
                     settings.gate.min_pairs,
                     published,
-                    data.latest_span
-                        .as_ref()
-                        .filter(|s| s.reason != SpanReason::WholeHistory)
-                        .and_then(|s| s.first_event_id.as_deref()),
+                    recent_start(data.latest_span.as_ref()),
                 );
                 let span = &data.events[choice.start..];
                 let mut outcome = evaluate(span.len() as u64, choice.span, &settings.gate, || {

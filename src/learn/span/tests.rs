@@ -75,7 +75,6 @@ fn without_a_window_or_a_change_the_whole_history_is_used() {
     let model = rear_threshold(30.0);
     let published = Published {
         model: &model,
-        accuracy: 0.95,
         span_start: None,
     };
     let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
@@ -91,7 +90,6 @@ fn a_reversal_is_found_where_it_happened() {
     let model = rear_threshold(30.0);
     let published = Published {
         model: &model,
-        accuracy: 0.95,
         span_start: None,
     };
     let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
@@ -112,7 +110,6 @@ fn a_small_shift_of_one_threshold_is_found_once_enough_events_disagree() {
     let model = rear_threshold(30.0);
     let published = Published {
         model: &model,
-        accuracy: 0.97,
         span_start: None,
     };
     let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
@@ -138,7 +135,6 @@ fn a_published_recent_span_goes_on_capped_at_the_window() {
     };
     let published = Published {
         model: &model,
-        accuracy: 0.95,
         span_start: Some("e180"),
     };
     let choice = choose_span(&history, 200, 0.6, 10, Some(published), None);
@@ -172,7 +168,6 @@ fn a_recent_span_not_yet_published_goes_on_while_the_old_model_still_disagrees()
     let model = rear_threshold(30.0);
     let published = Published {
         model: &model,
-        accuracy: 0.95,
         span_start: None,
     };
     // The latest verdict judged the span from e185 (collecting, say): it goes on.
