@@ -126,8 +126,6 @@ struct Scored {
 struct HeldOut {
     /// The event's index in the user's events.
     event: usize,
-    /// Its fold (0 under `split`).
-    fold: usize,
     /// Whether the fit decided its implied action.
     correct: bool,
     /// The fit's preference for `lane_change` there.

@@ -8,19 +8,13 @@ use crate::learn::trainer::TrainError;
 
 /// The held-out events of one fold (or of the split) as the candidate fitted without them
 /// answers them.
-fn predict(
-    fitted: &Fitted,
-    held_out: &[(usize, Feedback)],
-    fold: usize,
-    trained_on: usize,
-) -> Vec<HeldOut> {
+fn predict(fitted: &Fitted, held_out: &[(usize, Feedback)], trained_on: usize) -> Vec<HeldOut> {
     held_out
         .iter()
         .map(|(event, f)| {
             let x = f.context.normalised();
             HeldOut {
                 event: *event,
-                fold,
                 correct: fitted.model.decide_normalised(&x) == f.implied_action(),
                 preference: fitted.model.preference_normalised(&x),
                 trained_on,
@@ -58,7 +52,7 @@ pub(super) fn score_on_split(
             let fitted = fitted.ok();
             let held_out = fitted
                 .as_ref()
-                .map(|f| predict(f, &held, 0, training.len()))
+                .map(|f| predict(f, &held, training.len()))
                 .unwrap_or_default();
             let accuracy = fitted
                 .as_ref()
@@ -188,7 +182,7 @@ pub(super) fn score_by_folds(
             for (tally, fitted) in tallies.iter_mut().zip(path) {
                 match fitted {
                     Ok(fitted) => {
-                        let answers = predict(&fitted, &fold.held_out, index, trained_on);
+                        let answers = predict(&fitted, &fold.held_out, trained_on);
                         let c = answers.iter().filter(|h| h.correct).count();
                         tally
                             .fold_accuracies
