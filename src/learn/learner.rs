@@ -202,18 +202,6 @@ pub fn importance_weight(propensity: Option<f64>) -> f64 {
     }
 }
 
-/// Share of `feedback` whose implied action `model` decides; 0 for none.
-pub fn accuracy(model: &Model, feedback: &[Feedback]) -> f64 {
-    if feedback.is_empty() {
-        return 0.0;
-    }
-    let correct = feedback
-        .iter()
-        .filter(|f| model.decide(&f.context) == f.implied_action())
-        .count();
-    correct as f64 / feedback.len() as f64
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -171,16 +171,6 @@ impl Model {
         self.evaluate_normalised(&context.normalised())
     }
 
-    /// Scores for a normalised input.
-    pub fn scores_normalised(&self, x: &[f64; N_FEATURES]) -> Scores {
-        self.evaluate_normalised(x).1
-    }
-
-    /// Scores for a context.
-    pub fn scores(&self, context: &Context) -> Scores {
-        self.scores_normalised(&context.normalised())
-    }
-
     /// The decision for a normalised input; a tie goes to `lane_keep`.
     pub fn decide_normalised(&self, x: &[f64; N_FEATURES]) -> Action {
         match self {
@@ -350,7 +340,7 @@ mod tests {
             LogisticModel::new(Basis::Additive, vec![0.0; Basis::Additive.len()]).unwrap(),
         ));
         assert_eq!(zero.decide_normalised(&[0.2, 0.5, 0.5]), Action::LaneKeep);
-        let scores = zero.scores_normalised(&[0.2, 0.5, 0.5]);
+        let scores = zero.evaluate_normalised(&[0.2, 0.5, 0.5]).1;
         assert_eq!((scores.lane_change, scores.lane_keep), (0.5, 0.5));
         let change = Model::Logistic(Arc::new(
             LogisticModel::new(Basis::Additive, vec![0.1; Basis::Additive.len()]).unwrap(),
@@ -359,7 +349,7 @@ mod tests {
             change.decide_normalised(&[0.2, 0.5, 0.5]),
             Action::LaneChange
         );
-        assert!(change.scores_normalised(&[0.2, 0.5, 0.5]).lane_change > 0.5);
+        assert!(change.evaluate_normalised(&[0.2, 0.5, 0.5]).1.lane_change > 0.5);
     }
 
     #[test]

@@ -6,6 +6,7 @@
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
+use super::logistic::sigmoid;
 use crate::domain::action::Action;
 use crate::domain::context::{Context, N_FEATURES};
 
@@ -64,10 +65,6 @@ pub struct Sample {
     pub arm: usize,
     /// r ∈ {−1, 1}.
     pub reward: f64,
-}
-
-fn sigmoid(z: f64) -> f64 {
-    1.0 / (1.0 + (-z).exp())
 }
 
 impl Policy {

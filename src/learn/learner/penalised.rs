@@ -3,9 +3,10 @@
 
 use std::sync::Arc;
 
-use super::{Fitted, Learner, LearnerName, accuracy, importance_weight};
+use super::{Fitted, Learner, LearnerName, importance_weight};
 use crate::domain::action::Action;
 use crate::learn::Feedback;
+use crate::learn::evaluation::feedback_accuracy;
 use crate::learn::features::{Basis, Row};
 use crate::learn::hyperparams::ValidHyperparams;
 use crate::learn::logistic::{Fit, Problem};
@@ -72,12 +73,8 @@ impl PenalisedLogistic {
         let model = Model::Logistic(Arc::new(
             LogisticModel::new(self.0, fit.weights).map_err(|_| TrainError::Diverged)?,
         ));
-        let train_accuracy = accuracy(&model, training);
-        let validation_accuracy = if held_out.is_empty() {
-            train_accuracy
-        } else {
-            accuracy(&model, held_out)
-        };
+        let train_accuracy = feedback_accuracy(&model, training).unwrap_or(0.0);
+        let validation_accuracy = feedback_accuracy(&model, held_out).unwrap_or(train_accuracy);
         Ok(Fitted {
             report: TrainingReport {
                 steps: fit.iterations,

@@ -3,7 +3,7 @@
 use super::{CandidateScore, HeldOut, Scored, SelectionSettings, fold_of, standard_error};
 use crate::learn::Feedback;
 use crate::learn::learner::{Fitted, Learner};
-use crate::learn::split::split_feedback;
+use crate::learn::split::is_validation;
 use crate::learn::trainer::TrainError;
 
 /// The held-out events of one fold (or of the split) as the candidate fitted without them
@@ -29,21 +29,23 @@ pub(super) fn score_on_split(
     learners: &[&'static dyn Learner],
     seed: u64,
 ) -> Result<Vec<Scored>, TrainError> {
-    let (training, validation) = split_feedback(events, settings.validation_fraction);
+    // One pass of the split's hash: the held-out events with their index, and the rest.
+    let sides = validation_sides(events, settings.validation_fraction);
+    let (mut held, mut training) = (Vec::new(), Vec::new());
+    for (index, ((_, f), &validation)) in events.iter().zip(&sides).enumerate() {
+        if validation {
+            held.push((index, *f));
+        } else {
+            training.push(*f);
+        }
+    }
     if training.is_empty() {
         return Err(TrainError::EmptyTrainingSet);
     }
-    if validation.is_empty() {
+    if held.is_empty() {
         return Err(TrainError::EmptyValidationSet);
     }
-    let held: Vec<(usize, Feedback)> = events
-        .iter()
-        .enumerate()
-        .filter(|(_, (id, _))| {
-            crate::learn::split::is_validation(id.as_bytes(), settings.validation_fraction)
-        })
-        .map(|(i, (_, f))| (i, *f))
-        .collect();
+    let validation: Vec<Feedback> = held.iter().map(|(_, f)| *f).collect();
     let n = validation.len() as f64;
     let mut scored = Vec::new();
     for learner in learners {
@@ -73,6 +75,15 @@ pub(super) fn score_on_split(
         }
     }
     Ok(scored)
+}
+
+/// Whether each event is on the hash split's validation side, as
+/// [`crate::learn::split::split_feedback`] decides it.
+fn validation_sides(events: &[(String, Feedback)], fraction: f64) -> Vec<bool> {
+    events
+        .iter()
+        .map(|(id, _)| is_validation(id.as_bytes(), fraction))
+        .collect()
 }
 
 /// SplitMix64 of the seed and fold: an independent seed for every fold's fit.
@@ -112,25 +123,34 @@ pub(super) fn score_by_folds(
     seed: u64,
 ) -> Result<Vec<Scored>, TrainError> {
     let k = settings.folds.max(2) as usize;
+    let sides = validation_sides(events, settings.validation_fraction);
     let assigned: Vec<usize> = events
         .iter()
         .map(|(id, _)| fold_of(id, settings.folds))
         .collect();
     let folds: Vec<Fold> = (0..k)
         .map(|fold| {
-            let (mut held_out, mut identified) = (Vec::new(), Vec::new());
-            for (index, (event, &a)) in events.iter().zip(&assigned).enumerate() {
+            let mut f = Fold {
+                held_out: Vec::new(),
+                training: Vec::new(),
+                inner: (Vec::new(), Vec::new()),
+            };
+            for (index, (((_, event), &a), &validation)) in
+                events.iter().zip(&assigned).zip(&sides).enumerate()
+            {
                 if a == fold {
-                    held_out.push((index, event.1));
+                    f.held_out.push((index, *event));
                 } else {
-                    identified.push(event.clone());
+                    f.training.push(*event);
+                    // The hash split of the fold's training events, in stored order.
+                    if validation {
+                        f.inner.1.push(*event);
+                    } else {
+                        f.inner.0.push(*event);
+                    }
                 }
             }
-            Fold {
-                held_out,
-                training: identified.iter().map(|(_, f)| *f).collect(),
-                inner: split_feedback(&identified, settings.validation_fraction),
-            }
+            f
         })
         .filter(|f| !f.held_out.is_empty() && !f.training.is_empty())
         .collect();
