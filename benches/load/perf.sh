@@ -7,7 +7,7 @@
 #   benches/load/perf.sh batch       # 100-query batches vs single decisions
 #   benches/load/perf.sh feedback    # durable feedback vs a plain sqlx loop (examples/durable_baseline.rs)
 #   benches/load/perf.sh mixed       # decisions while 2 000 feedback events/s retrain 200 users
-#   benches/load/perf.sh retrain     # worker throughput: 1 000 users × 180 events to published models
+#   benches/load/perf.sh retrain     # worker throughput, 1 000 users × 180 events: defaults vs the paper method
 #   benches/load/perf.sh startup     # ready time and memory on 100 000 users vs an empty database
 #   benches/load/perf.sh population  # peak memory and time of a population retrain on 1 000 000 pooled events
 #   benches/load/perf.sh all
@@ -156,20 +156,38 @@ bench_mixed() {
 }
 
 bench_retrain() {
-    # Post 1 000 users × 180 protocol trials with the worker off, then time a worker-only
-    # process until every user's gate has run.
+    # Post 1 000 users × 180 protocol trials with the worker off, then time worker-only
+    # processes on copies of that database until every user's gate has run: the paper's method
+    # on one training thread (the baseline), the default settings on one, and on every core.
     local users=1000
     (cd "$load_root" && cargo build --release --locked --quiet --example post_sessions)
     TACTICIAN_ADMIN_TOKEN=$TOKEN start_server retrain --role api
     "$load_root/target/release/examples/post_sessions" "http://$address" "$TOKEN" "$users"
     kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
+    local paper defaults cores
+    time_worker paper "$users" 1 --learners paper --model-selection split --population-prior off --history-window 0
+    paper=$elapsed
+    time_worker defaults "$users" 1; defaults=$elapsed
+    time_worker cores "$users" "$(cpu_count)"; cores=$elapsed
+    awk -v p="$paper" -v d="$defaults" -v c="$cores" -v n="$users" -v t="$(cpu_count)" 'BEGIN {
+        printf "retrain    %d users × 180 events published: paper method %.1f s (%.1f users/s) | defaults %.1f s (%.1f users/s, %.2fx the paper method) on one training thread | defaults on %d threads %.1f s (%.1f users/s)\n", n, p, n / p, d, n / d, p / d, t, c, n / c }'
+}
+
+# time_worker NAME USERS THREADS ARGS… — sets $elapsed to the seconds a worker-only process on a
+# copy of the posted database takes until USERS retrains are logged.
+time_worker() {
+    local name=$1 users=$2 threads=$3; shift 3
+    for suffix in "" -wal -shm; do
+        if [ -f "$work/retrain.db$suffix" ]; then cp "$work/retrain.db$suffix" "$work/$name.db$suffix"; fi
+    done
     local started; started=$(date +%s.%N)
-    "$bin" serve --role worker --log-format json --database-url "sqlite://$work/retrain.db" 2> "$work/worker.log" &
+    "$bin" serve --role worker --log-format json --training-threads "$threads" \
+        --database-url "sqlite://$work/$name.db" "$@" 2> "$work/$name.log" &
     local worker=$!; pids+=("$worker")
-    until [ "$(grep -c '"message":"retrained"' "$work/worker.log" || true)" -ge "$users" ]; do sleep 0.2; done
+    until [ "$(grep -c '"message":"retrained"' "$work/$name.log" || true)" -ge "$users" ]; do sleep 0.2; done
     local ended; ended=$(date +%s.%N)
     kill "$worker"; wait "$worker" 2>/dev/null || true
-    awk -v s="$started" -v e="$ended" -v n="$users" 'BEGIN { printf "retrain    %d users × 180 events published in %.1f s: %.1f users/s on one training thread\n", n, e - s, n / (e - s) }'
+    elapsed=$(awk -v s="$started" -v e="$ended" 'BEGIN { printf "%.2f", e - s }')
 }
 
 bench_startup() {

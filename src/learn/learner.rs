@@ -178,6 +178,17 @@ pub trait Learner: Sync {
             .map(|s| self.fit(training, held_out, *s, hyperparams, seed))
             .collect()
     }
+    /// [`Learner::fit_path`] for fits that are only scored, never published (a fold's): the
+    /// same models, but a learner may skip what only a published model reports.
+    fn fit_path_to_score(
+        &self,
+        training: &[Feedback],
+        held_out: &[Feedback],
+        hyperparams: &ValidHyperparams,
+        seed: u64,
+    ) -> Vec<Result<Fitted, TrainError>> {
+        self.fit_path(training, held_out, hyperparams, seed)
+    }
     /// [`Learner::fit_path`] on a subset of the data of an earlier path `near` (a fold of the
     /// data `near` was fitted on): a learner may start each fit from `near`'s.
     fn fit_path_near(

@@ -222,6 +222,37 @@ pub fn train(
     hp: &ValidHyperparams,
     seed: u64,
 ) -> Result<Trained, TrainError> {
+    run(training, validation, hp, seed, Recording::Curve)
+}
+
+/// [`train`] without the learning curve (its report holds only the final point): the same
+/// parameters bit for bit, for a fit that is only scored, as in a cross-validation fold.
+/// The curve's training accuracy every few steps is a fifth of a run's cost.
+pub fn train_unrecorded(
+    training: &[Feedback],
+    validation: &[Feedback],
+    hp: &ValidHyperparams,
+    seed: u64,
+) -> Result<Trained, TrainError> {
+    run(training, validation, hp, seed, Recording::FinalPoint)
+}
+
+/// What of the learning curve a run keeps.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Recording {
+    /// Points along the whole run.
+    Curve,
+    /// Only the final step.
+    FinalPoint,
+}
+
+fn run(
+    training: &[Feedback],
+    validation: &[Feedback],
+    hp: &ValidHyperparams,
+    seed: u64,
+    recording: Recording,
+) -> Result<Trained, TrainError> {
     if training.is_empty() {
         return Err(TrainError::EmptyTrainingSet);
     }
@@ -269,7 +300,7 @@ pub fn train(
         window.push(val_correct);
         steps = step;
         let val_accuracy = val_correct as f64 / val_size as f64;
-        if curve.wants(step) {
+        if recording == Recording::Curve && curve.wants(step) {
             curve.push(CurvePoint {
                 step,
                 train_accuracy: train_set.accuracy(&policy),

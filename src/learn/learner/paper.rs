@@ -5,7 +5,7 @@ use crate::learn::Feedback;
 use crate::learn::hyperparams::ValidHyperparams;
 use crate::learn::model::Model;
 use crate::learn::network::Policy;
-use crate::learn::trainer::{TrainError, train};
+use crate::learn::trainer::{TrainError, Trained, train, train_unrecorded};
 
 /// [`train`] on the network; importance weights are ignored, as the paper does.
 pub(super) struct PaperLearner;
@@ -31,10 +31,23 @@ impl Learner for PaperLearner {
         hyperparams: &ValidHyperparams,
         seed: u64,
     ) -> Result<Fitted, TrainError> {
-        let trained = train(training, held_out, hyperparams, seed)?;
-        Ok(Fitted {
-            model: Model::Paper(trained.policy),
-            report: trained.report,
-        })
+        train(training, held_out, hyperparams, seed).map(fitted)
+    }
+    /// Without the learning curve, which nobody reads for a fold.
+    fn fit_path_to_score(
+        &self,
+        training: &[Feedback],
+        held_out: &[Feedback],
+        hyperparams: &ValidHyperparams,
+        seed: u64,
+    ) -> Vec<Result<Fitted, TrainError>> {
+        vec![train_unrecorded(training, held_out, hyperparams, seed).map(fitted)]
+    }
+}
+
+fn fitted(trained: Trained) -> Fitted {
+    Fitted {
+        model: Model::Paper(trained.policy),
+        report: trained.report,
     }
 }

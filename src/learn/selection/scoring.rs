@@ -191,7 +191,7 @@ pub(super) fn score_by_folds(
                 ),
                 // A learner that holds out trains as it does on all the data: on the hash
                 // split of the fold's training events, never stopping by the held-out fold.
-                None => learner.fit_path(
+                None => learner.fit_path_to_score(
                     &fold.inner.0,
                     &fold.inner.1,
                     &settings.hyperparams,
@@ -212,11 +212,16 @@ pub(super) fn score_by_folds(
                     Err(_) => tally.failed = true,
                 }
             }
-            // Stop once no strength can reach the floor even with every remaining answer
-            // right.
+            // Stop once no strength can reach the floor: not even with every remaining answer
+            // right, or not by the answers so far, whose accuracy's upper confidence bound
+            // lies below it.
             let hopeless = |t: &Tally| {
                 let best_case = t.correct() + total - t.held_out.len();
-                t.failed || floor.is_some_and(|f| (best_case as f64) < f * total as f64)
+                t.failed
+                    || floor.is_some_and(|f| {
+                        (best_case as f64) < f * total as f64
+                            || wilson_upper(t.correct(), t.held_out.len()) < f
+                    })
             };
             if tallies.iter().all(hopeless) {
                 break;
@@ -243,6 +248,24 @@ pub(super) fn score_by_folds(
         }
     }
     Ok(scored)
+}
+
+/// Standard normal quantile of the race's confidence bound: a candidate whose accuracy would
+/// have reached the floor is stopped in about 2 % of races, and then it was within noise of
+/// the winner, which is as good by the one-standard-error rule's own measure.
+const RACE_Z: f64 = 2.0;
+
+/// Upper Wilson score bound on an accuracy of `correct` of `n`; exactly 1 when every answer
+/// so far was right (in floating point the formula can land a hair below it, under a floor of
+/// 1), and with no answers yet.
+pub(super) fn wilson_upper(correct: usize, n: usize) -> f64 {
+    if correct >= n {
+        return 1.0;
+    }
+    let (n, p, z2) = (n as f64, correct as f64 / n as f64, RACE_Z * RACE_Z);
+    let centre = p + z2 / (2.0 * n);
+    let spread = RACE_Z * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
+    (centre + spread) / (1.0 + z2 / n)
 }
 
 /// The accuracy a candidate needs to be eligible under the one-standard-error rule, given

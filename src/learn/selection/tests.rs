@@ -356,3 +356,18 @@ fn a_prior_is_frozen_into_the_model_and_switched_off_by_the_setting() {
         .fold(0.0, f64::max);
     assert_eq!(blended.report.validation_accuracy, best);
 }
+
+#[test]
+fn the_race_bound_is_the_wilson_upper_bound_at_two_standard_errors() {
+    use super::scoring::wilson_upper;
+    // 29 of 36 right (0.806): the bound solves (p̂ − p)² = 4·p(1 − p)/36 for its upper root.
+    let upper = wilson_upper(29, 36);
+    let p_hat = 29.0 / 36.0;
+    assert!(((p_hat - upper).powi(2) - 4.0 * upper * (1.0 - upper) / 36.0).abs() < 1e-12);
+    assert!(upper > p_hat && upper < 0.92, "{upper}");
+    assert_eq!(wilson_upper(36, 36), 1.0);
+    assert!(wilson_upper(0, 36) > 0.0);
+    assert_eq!(wilson_upper(0, 0), 1.0);
+    // More answers at the same accuracy, a tighter bound.
+    assert!(wilson_upper(116, 144) < upper);
+}
