@@ -21,6 +21,7 @@ use tactician::learn::network::Policy;
 use tactician::serving::cache::PolicyCache;
 use tactician::serving::decide::{Decision, PolicyRef, ScoresBody};
 use tactician::serving::decision_id::{DecisionClaims, DecisionKey};
+use tactician::serving::exploration::Strategy;
 use tactician::store::models::ServedPolicy;
 
 fn users(n: usize) -> Vec<UserId> {
@@ -89,6 +90,9 @@ fn decision_parts(c: &mut Criterion) {
         context,
         action: Action::LaneKeep,
         explored: false,
+        propensity: 1.0,
+        strategy: Strategy::Greedy,
+        constraint: None,
         source: PolicySource::Personal,
         model_version: Some(1),
     };
@@ -103,6 +107,9 @@ fn decision_parts(c: &mut Criterion) {
         }),
         propensity: 1.0,
         explored: false,
+        strategy: Strategy::Greedy,
+        constrained: false,
+        constraint: None,
         policy: PolicyRef {
             source: PolicySource::Personal,
             model_version: Some(1),

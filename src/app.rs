@@ -49,6 +49,7 @@ pub async fn run(
     // Every setting is checked before the database is touched: a refused start leaves
     // nothing behind.
     let worker_settings = args.check().map_err(AppError::Settings)?;
+    let decision_settings = args.decisions.settings().map_err(AppError::Settings)?;
     let metrics = Arc::new(Metrics::default());
     let cache = Arc::new(PolicyCache::default());
     let batch_metrics = Arc::clone(&metrics);
@@ -76,6 +77,7 @@ pub async fn run(
         Arc::clone(&store),
         key,
         u64::from_le_bytes(seed),
+        decision_settings,
     ));
 
     let tokens = Arc::new(TokenRegistry::new(

@@ -1,6 +1,8 @@
 //! Settings of `tactician serve`: every one a flag and a `TACTICIAN_*` variable, with
 //! defaults that work with zero set-up.
 
+mod decisions;
+
 use std::net::SocketAddr;
 use std::time::Duration;
 
@@ -11,6 +13,7 @@ use crate::learn::hyperparams::{HyperparamError, Hyperparams};
 use crate::learn::learner::{LearnerName, parse_learners};
 use crate::learn::selection::{SelectionMethod, SelectionSettings};
 use crate::worker::{RetrainTiming, WorkerSettings};
+pub use decisions::DecisionArgs;
 
 /// Which parts of the service this process runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -189,6 +192,10 @@ pub struct ServeArgs {
     /// Reader connections to the database.
     #[arg(long, env = "TACTICIAN_DB_READERS", default_value_t = 4)]
     pub db_readers: u32,
+
+    /// Exploration and the safety envelope.
+    #[command(flatten)]
+    pub decisions: DecisionArgs,
 }
 
 impl ServeArgs {
@@ -241,6 +248,7 @@ impl ServeArgs {
         if let Some(secret) = &self.admin_token {
             crate::auth::env_token::check(secret)?;
         }
+        self.decisions.settings()?;
         self.worker().map_err(|e| e.to_string())
     }
 

@@ -260,7 +260,7 @@ pub async fn post_feedback(
                 None,
                 claims.context,
                 claims.action,
-                claims.propensity(),
+                claims.propensity,
                 Some(claims.source),
                 claims.model_version,
             )

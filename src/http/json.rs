@@ -50,10 +50,25 @@ pub fn write_decision(out: &mut Vec<u8>, d: &Decision) -> Result<(), serde_json:
     out.extend_from_slice(b",\"propensity\":");
     serde_json::to_writer(&mut *out, &d.propensity)?;
     out.extend_from_slice(if d.explored {
-        b",\"explored\":true,\"policy\":{\"source\":\""
+        b",\"explored\":true,\"strategy\":\""
     } else {
-        b",\"explored\":false,\"policy\":{\"source\":\""
+        b",\"explored\":false,\"strategy\":\""
     });
+    out.extend_from_slice(d.strategy.as_str().as_bytes());
+    out.extend_from_slice(if d.constrained {
+        b"\",\"constrained\":true,\"constraint\":"
+    } else {
+        b"\",\"constrained\":false,\"constraint\":"
+    });
+    match d.constraint {
+        Some(c) => {
+            out.push(b'"');
+            out.extend_from_slice(c.as_str().as_bytes());
+            out.push(b'"');
+        }
+        None => out.extend_from_slice(b"null"),
+    }
+    out.extend_from_slice(b",\"policy\":{\"source\":\"");
     out.extend_from_slice(d.policy.source.as_str().as_bytes());
     out.extend_from_slice(b"\",\"model_version\":");
     match d.policy.model_version {
@@ -103,6 +118,9 @@ mod tests {
     use crate::domain::ids::UserId;
     use crate::domain::policy_source::PolicySource;
     use crate::serving::decide::{PolicyRef, ScoresBody};
+    use crate::serving::envelope::Constraint;
+    // proptest's `Strategy` is the generator trait.
+    use crate::serving::exploration::Strategy as Chosen;
 
     fn float() -> impl Strategy<Value = f64> {
         prop_oneof![
@@ -127,9 +145,14 @@ mod tests {
             any::<bool>(),
             0..3usize,
             proptest::option::of(any::<i64>()),
+            (
+                0..3usize,
+                any::<bool>(),
+                proptest::option::of(any::<bool>()),
+            ),
         )
             .prop_map(
-                |(id, user, change, scores, propensity, explored, source, version)| Decision {
+                |(id, user, change, scores, propensity, explored, source, version, how)| Decision {
                     decision_id: id,
                     user_id: UserId::parse(&user).expect("the pattern is the id alphabet"),
                     action: if change {
@@ -143,6 +166,15 @@ mod tests {
                     }),
                     propensity,
                     explored,
+                    strategy: [Chosen::Greedy, Chosen::Uniform, Chosen::Epsilon][how.0],
+                    constrained: how.1,
+                    constraint: how.2.map(|gap| {
+                        if gap {
+                            Constraint::MinRearGapM
+                        } else {
+                            Constraint::MinRearTimeGapS
+                        }
+                    }),
                     policy: PolicyRef {
                         source: [
                             PolicySource::Personal,

@@ -7,6 +7,8 @@ use serde::Serialize;
 
 use super::cache::{Lookup, PolicyCache};
 use super::decision_id::{DecisionClaims, DecisionKey};
+use super::envelope::{Constraint, Envelope};
+use super::exploration::{Choice, Exploration, Strategy};
 use crate::domain::action::Action;
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
@@ -46,12 +48,57 @@ pub struct Decision {
     pub action: Action,
     /// The policy's outputs; null when no model exists.
     pub scores: Option<ScoresBody>,
-    /// Probability with which the arm was chosen: 1, or 0.5 when exploring.
+    /// Probability with which the strategy chose this arm: 1 for a greedy or constrained
+    /// decision.
     pub propensity: f64,
-    /// Whether the arm was drawn uniformly at random.
+    /// Whether the arm came from the strategy's random draw.
     pub explored: bool,
+    /// What chose the arm: `greedy`, `uniform` or `epsilon`.
+    pub strategy: Strategy,
+    /// Whether the safety envelope forced `lane_keep`.
+    pub constrained: bool,
+    /// The limit it met; null when not constrained.
+    pub constraint: Option<Constraint>,
     /// Which policy answered.
     pub policy: PolicyRef,
+}
+
+/// The decision path's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecisionSettings {
+    /// What `explore: true` asks for.
+    pub exploration: Exploration,
+    /// The limits no decision crosses.
+    pub envelope: Envelope,
+}
+
+/// The arm for a context: the policy's (`greedy`; `None` without a model), or the
+/// exploration strategy's when the request asks to explore, and `lane_keep` for certain inside
+/// the envelope, whatever chose before.
+pub fn choose(
+    settings: &DecisionSettings,
+    context: &Context,
+    greedy: Option<Action>,
+    explore: bool,
+    draw: u64,
+) -> (Choice, Option<Constraint>) {
+    let choice = if explore {
+        settings.exploration.choose(greedy, draw)
+    } else {
+        Choice::greedy(greedy.unwrap_or(Action::LaneKeep))
+    };
+    match settings.envelope.check(context) {
+        Some(limit) => (
+            Choice {
+                action: Action::LaneKeep,
+                propensity: 1.0,
+                explored: false,
+                strategy: choice.strategy,
+            },
+            Some(limit),
+        ),
+        None => (choice, None),
+    }
 }
 
 /// The decision path.
@@ -60,6 +107,7 @@ pub struct Decider {
     store: Arc<dyn Store>,
     key: DecisionKey,
     nonces: Nonces,
+    settings: DecisionSettings,
 }
 
 /// Distinct nonce counter values, handed to each thread in blocks: one shared counter taken
@@ -114,15 +162,6 @@ fn mix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// The arm an exploring decision with this nonce takes: uniform, and replayable from the id.
-pub fn explored_arm(nonce: u64) -> Action {
-    if mix(nonce) & 1 == 0 {
-        Action::LaneChange
-    } else {
-        Action::LaneKeep
-    }
-}
-
 impl Decider {
     /// A decider over the cache, falling back to the store while the cache is cold.
     pub fn new(
@@ -130,12 +169,14 @@ impl Decider {
         store: Arc<dyn Store>,
         key: DecisionKey,
         nonce_seed: u64,
+        settings: DecisionSettings,
     ) -> Self {
         Self {
             cache,
             store,
             key,
             nonces: Nonces::new(nonce_seed),
+            settings,
         }
     }
 
@@ -178,12 +219,9 @@ impl Decider {
         let nonce = mix(self.nonces.take());
         let evaluated = served.as_ref().map(|(_, p)| p.policy.evaluate(&context));
         let scores: Option<Scores> = evaluated.map(|(_, s)| s);
-        let policy_action = evaluated.map_or(Action::LaneKeep, |(a, _)| a);
-        let action = if explore {
-            explored_arm(nonce)
-        } else {
-            policy_action
-        };
+        let greedy = evaluated.map(|(a, _)| a);
+        // The draw is the nonce mixed once more: the id carries the nonce, not the draw.
+        let (choice, constraint) = choose(&self.settings, &context, greedy, explore, mix(nonce));
         let (source, model_version) = match &served {
             Some((source, p)) => (*source, Some(p.version)),
             None => (PolicySource::Default, None),
@@ -192,21 +230,27 @@ impl Decider {
             issued_ms: Timestamp::unix_ms_now(),
             nonce,
             context,
-            action,
-            explored: explore,
+            action: choice.action,
+            explored: choice.explored,
+            propensity: choice.propensity,
+            strategy: choice.strategy,
+            constraint,
             source,
             model_version,
         };
         Ok(Decision {
             decision_id: self.key.issue(user, &claims),
             user_id: user.clone(),
-            action,
+            action: choice.action,
             scores: scores.map(|s| ScoresBody {
                 lane_change: s.lane_change,
                 lane_keep: s.lane_keep,
             }),
-            propensity: claims.propensity(),
-            explored: explore,
+            propensity: choice.propensity,
+            explored: choice.explored,
+            strategy: choice.strategy,
+            constrained: constraint.is_some(),
+            constraint,
             policy: PolicyRef {
                 source,
                 model_version,
@@ -216,60 +260,4 @@ impl Decider {
 }
 
 #[cfg(test)]
-mod tests {
-    use std::collections::HashSet;
-
-    use super::*;
-
-    #[test]
-    fn a_thread_keeps_two_deciders_apart_and_one_alone_takes_the_counter_in_order() {
-        let a = Nonces::new(1000);
-        let b = Nonces::new(5000);
-        let (mut from_a, mut from_b) = (Vec::new(), Vec::new());
-        for _ in 0..600 {
-            from_a.push(a.take());
-            from_b.push(b.take());
-        }
-        // Each decider's take replaces the thread's block, so here every take starts a block
-        // of its own: wasteful (only tests run two servers), but never a value twice.
-        for (name, values, seed) in [("a", &from_a, 1000), ("b", &from_b, 5000)] {
-            let distinct: HashSet<_> = values.iter().collect();
-            assert_eq!(distinct.len(), values.len(), "{name}");
-            assert!(
-                values.iter().all(|v| (v - seed) % NONCES_PER_BLOCK == 0),
-                "{name}: each from a fresh block of its own counter"
-            );
-        }
-        let alone = Nonces::new(7);
-        let run: Vec<u64> = (0..600).map(|_| alone.take()).collect();
-        assert_eq!(
-            run,
-            (7..607).collect::<Vec<_>>(),
-            "one thread: the counter in order"
-        );
-    }
-
-    #[test]
-    fn threads_never_take_the_same_value() {
-        let nonces = Arc::new(Nonces::new(u64::MAX - 1000));
-        let taken: Vec<Vec<u64>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..4)
-                .map(|_| {
-                    let nonces = Arc::clone(&nonces);
-                    scope.spawn(move || (0..5000).map(|_| nonces.take()).collect::<Vec<_>>())
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("no panic"))
-                .collect()
-        });
-        let all: Vec<u64> = taken.into_iter().flatten().collect();
-        let distinct: HashSet<_> = all.iter().collect();
-        assert_eq!(
-            distinct.len(),
-            20_000,
-            "the counter wrapped past u64::MAX too"
-        );
-    }
-}
+mod tests;

@@ -24,7 +24,8 @@ fn random_context(rng: &mut ChaCha8Rng) -> (f64, f64, f64) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_to_end() {
-    let app = spawn_app().await;
+    // The learners' defaults; decisions log by the coin, so every propensity is 0.5.
+    let app = spawn_app_with(|a| a.decisions.exploration = "uniform".into()).await;
     let mut rng = ChaCha8Rng::seed_from_u64(19);
     // Exploring decisions answered by the rule: the fleet's own logging, propensity 0.5.
     for _ in 0..180 {

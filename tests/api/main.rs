@@ -18,6 +18,7 @@ mod crash;
 mod decisions;
 mod docs;
 mod erasure;
+mod exploration;
 mod faults;
 mod feedback;
 mod fuzz_parsers;

@@ -1,0 +1,201 @@
+//! Exploration strategies and the safety envelope through HTTP.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use crate::helpers::{TestApp, ctx, spawn_app_with};
+
+/// Rear gap (m) and rear speed (km/h) inside the envelope of 20 m and 1.5 s.
+fn inside(rear: f64, speed: f64) -> bool {
+    rear < 20.0 || (speed > 0.0 && rear < 1.5 * speed / 3.6)
+}
+
+/// Trains `user` to want a lane change everywhere: a personal model that would change lanes
+/// inside the envelope too.
+async fn train_keen_user(app: &TestApp, user: &str) {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let levels = [0, 1, 2].map(|f| tactician::domain::context::FEATURES[f].levels);
+    for i in 0..60 {
+        let v = levels.map(|l| l[rng.random_range(0..l.len())]);
+        let change = rng.random_bool(0.5);
+        let (status, body) = app
+            .feedback(
+                user,
+                json!({"event_id": format!("k{i}"), "context": ctx(v[0], v[1], v[2]),
+                       "action": if change { "lane_change" } else { "lane_keep" },
+                       "reward": if change { 1 } else { -1 }}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+    }
+    let model = app.settled_model(user).await;
+    assert_eq!(model["status"], "active", "{model}");
+}
+
+fn check_answer(d: &Value, rear: f64, speed: f64, changes_outside: &mut u32) {
+    if inside(rear, speed) {
+        assert_eq!(d["action"], "lane_keep", "{d}");
+        assert_eq!(d["constrained"], true, "{d}");
+        assert_eq!(d["propensity"], 1.0, "{d}");
+        assert_eq!(d["explored"], false, "{d}");
+        let expected = if rear < 20.0 {
+            "min_rear_gap_m"
+        } else {
+            "min_rear_time_gap_s"
+        };
+        assert_eq!(d["constraint"], expected, "{d}");
+    } else {
+        assert_eq!(d["constrained"], false, "{d}");
+        assert!(d["constraint"].is_null(), "{d}");
+        *changes_outside += u32::from(d["action"] == "lane_change");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_decision_crosses_the_envelope_single_or_batch() {
+    let app = spawn_app_with(|a| {
+        a.decisions.min_rear_gap_m = 20.0;
+        a.decisions.min_rear_time_gap_s = 1.5;
+    })
+    .await;
+    train_keen_user(&app, "keen").await;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let users = ["keen", "new-car"];
+    let mut changes_outside = 0;
+    let mut inside_count = 0;
+    let draw = |rng: &mut ChaCha8Rng| {
+        let rear = rng.random_range(0.0..60.0);
+        let speed = if rng.random_bool(0.1) {
+            0.0
+        } else {
+            rng.random_range(0.0..140.0)
+        };
+        (rng.random_range(20.0..100.0), rear, speed)
+    };
+    for i in 0..200 {
+        let (front, rear, speed) = draw(&mut rng);
+        inside_count += u32::from(inside(rear, speed));
+        let d = app
+            .decide(users[i % 2], ctx(front, rear, speed), i % 4 < 2)
+            .await;
+        check_answer(&d, rear, speed, &mut changes_outside);
+    }
+    for round in 0..4 {
+        let cases: Vec<(f64, f64, f64)> = (0..50).map(|_| draw(&mut rng)).collect();
+        let queries: Vec<Value> = cases
+            .iter()
+            .enumerate()
+            .map(|(i, (f, r, s))| {
+                json!({"user_id": users[i % 2], "context": ctx(*f, *r, *s), "explore": round % 2 == 0})
+            })
+            .collect();
+        let (status, body) = app
+            .post("/v1/decisions/batch", &json!({"queries": queries}))
+            .await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        for (d, (_, rear, speed)) in body["decisions"].as_array().unwrap().iter().zip(&cases) {
+            inside_count += u32::from(inside(*rear, *speed));
+            check_answer(d, *rear, *speed, &mut changes_outside);
+        }
+    }
+    assert!(
+        inside_count > 100,
+        "{inside_count} of 400 cases inside the envelope"
+    );
+    assert!(
+        changes_outside > 50,
+        "only {changes_outside} lane changes outside the envelope"
+    );
+
+    // Feedback on a constrained decision is stored, with the propensity it was chosen with.
+    let d = app.decide("keen", ctx(50.0, 5.0, 90.0), true).await;
+    assert_eq!(d["constrained"], true, "{d}");
+    let (status, stored) = app
+        .feedback(
+            "keen",
+            json!({"decision_id": d["decision_id"], "reward": -1}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{stored}");
+    assert_eq!(stored["propensity"], 1.0, "{stored}");
+    assert_eq!(stored["action"], "lane_keep", "{stored}");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn epsilon_explores_around_the_model_and_feedback_carries_its_propensity() {
+    let app = spawn_app_with(|a| a.decisions.epsilon = 0.4).await;
+    // Without a model, explore: true is the coin.
+    let d = app.decide("new-car", ctx(50.0, 30.0, 90.0), true).await;
+    assert_eq!(
+        (&d["strategy"], &d["propensity"]),
+        (&json!("uniform"), &json!(0.5)),
+        "{d}"
+    );
+    let d = app.decide("new-car", ctx(50.0, 30.0, 90.0), false).await;
+    assert_eq!(
+        (&d["strategy"], &d["explored"]),
+        (&json!("greedy"), &json!(false)),
+        "{d}"
+    );
+
+    train_keen_user(&app, "keen").await;
+    let (mut other, mut explored) = (0, 0);
+    for _ in 0..200 {
+        let d = app.decide("keen", ctx(50.0, 40.0, 90.0), true).await;
+        assert_eq!(d["strategy"], "epsilon", "{d}");
+        assert_eq!(d["policy"]["source"], "personal", "{d}");
+        if d["action"] == "lane_keep" {
+            other += 1;
+            assert_eq!(d["propensity"], 0.2, "{d}");
+            assert_eq!(d["explored"], true, "{d}");
+        } else {
+            assert_eq!(d["propensity"], 0.8, "{d}");
+        }
+        explored += u32::from(d["explored"] == true);
+    }
+    // ε = 0.4: the other arm 20 % of the time, a draw 40 %.
+    assert!(
+        (20..=60).contains(&other),
+        "{other} of 200 took the other arm"
+    );
+    assert!((50..=110).contains(&explored), "{explored} of 200 explored");
+
+    let d = app.decide("keen", ctx(60.0, 40.0, 90.0), true).await;
+    let (status, stored) = app
+        .feedback(
+            "keen",
+            json!({"decision_id": d["decision_id"], "reward": 1}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{stored}");
+    assert_eq!(stored["propensity"], d["propensity"], "{stored}");
+    app.stop().await;
+}
+
+#[test]
+fn exploration_and_envelope_settings_are_refused_at_start_when_invalid() {
+    let args = |extra: &[&str]| {
+        let mut all = vec!["tactician"];
+        all.extend_from_slice(extra);
+        tactician::config::ServeArgs::parse_from(all)
+            .unwrap()
+            .check()
+    };
+    assert!(args(&[]).is_ok());
+    for (bad, says) in [
+        (&["--exploration", "greedy"][..], "unknown exploration"),
+        (&["--epsilon", "0"][..], "--epsilon"),
+        (&["--epsilon", "1.5"][..], "--epsilon"),
+        (&["--min-rear-gap-m=-3"][..], "--min-rear-gap-m"),
+        (
+            &["--min-rear-time-gap-s", "NaN"][..],
+            "--min-rear-time-gap-s",
+        ),
+    ] {
+        let refused = args(bad).unwrap_err();
+        assert!(refused.contains(says), "{bad:?}: {refused}");
+    }
+}
