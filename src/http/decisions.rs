@@ -14,7 +14,6 @@ use super::state::AppState;
 use super::{BATCH_BODY_LIMIT, json};
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
-use crate::domain::policy_source::PolicySource;
 use crate::serving::decide::Decision;
 
 /// About the size of one decision's JSON; ids of up to 24 characters fit.
@@ -128,7 +127,7 @@ pub async fn decide(
 ) -> Result<Response, ApiError> {
     let explore = body.explore.unwrap_or(false);
     let decision = state.decider.decide(&user, body.context, explore).await?;
-    state.metrics.record_decision(decision.policy.source);
+    state.metrics.record_decision(&decision);
     json::written(DECISION_BYTES, |out| json::write_decision(out, &decision))
 }
 
@@ -151,21 +150,13 @@ pub async fn batch(
     Body(body): Body<BatchRequest, BATCH_BODY_LIMIT>,
 ) -> Result<Response, ApiError> {
     let mut decisions = Vec::with_capacity(body.queries.len());
-    let mut by_source = [0u64; 3];
     for q in body.queries {
         let explore = q.explore.unwrap_or(false);
-        let decision = state.decider.decide(&q.user_id, q.context, explore).await?;
-        by_source[decision.policy.source as usize] += 1;
-        decisions.push(decision);
+        decisions.push(state.decider.decide(&q.user_id, q.context, explore).await?);
     }
-    for source in [
-        PolicySource::Personal,
-        PolicySource::Population,
-        PolicySource::Default,
-    ] {
-        state
-            .metrics
-            .record_decisions(source, by_source[source as usize]);
+    // Counted once the whole batch is answered: a failed batch serves nothing.
+    for decision in &decisions {
+        state.metrics.record_decision(decision);
     }
     let capacity = 16 + decisions.len() * (DECISION_BYTES + 1);
     json::written(capacity, |out| json::write_batch(out, &decisions))

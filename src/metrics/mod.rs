@@ -1,6 +1,6 @@
 //! Prometheus metrics: requests and latencies by method, route and status (shed requests
 //! included; unknown routes and methods are not counted), decisions by policy source,
-//! retrains by verdict, trainings running, write batch sizes, and the retrain queue (read at
+//! strategy, exploration and constraint with the sum of their propensities, retrains by verdict, trainings running, write batch sizes, and the retrain queue (read at
 //! scrape).
 
 mod sharded;
@@ -14,9 +14,11 @@ use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
-use sharded::{LatencyHistogram, ShardedCounter};
+use sharded::{LatencyHistogram, ShardedCounter, ShardedSum};
 
 use crate::domain::policy_source::PolicySource;
+use crate::serving::decide::Decision;
+use crate::serving::exploration::Strategy;
 
 // Labels are `&'static str` so that counting a request allocates nothing.
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -32,6 +34,24 @@ struct SourceLabels {
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct DecisionLabels {
+    source: &'static str,
+    strategy: &'static str,
+    explored: &'static str,
+    constrained: &'static str,
+}
+
+const SOURCES: [PolicySource; 3] = [
+    PolicySource::Personal,
+    PolicySource::Population,
+    PolicySource::Default,
+];
+const STRATEGIES: [Strategy; 3] = [Strategy::Greedy, Strategy::Uniform, Strategy::Epsilon];
+
+/// Decision counters by source, strategy, explored and constrained, resolved once.
+type DecisionCounters = [[[[ShardedCounter; 2]; 2]; STRATEGIES.len()]; SOURCES.len()];
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct OutcomeLabels {
     outcome: String,
 }
@@ -42,8 +62,10 @@ pub struct Metrics {
     /// Latency by method, route and status; its `_count` counts the requests, so one lookup
     /// per request serves both.
     latency: Family<RequestLabels, LatencyHistogram>,
-    /// One counter per policy source, resolved once: a decision adds to its shard, no lookup.
-    decisions: [ShardedCounter; 3],
+    /// A counter per label set, resolved once: a decision adds to its shard, no lookup.
+    decisions: DecisionCounters,
+    /// Sum of the decisions' propensities by policy source.
+    propensity: [ShardedSum; SOURCES.len()],
     retrains: Family<OutcomeLabels, Counter>,
     /// Trainings running now.
     pub trainings_running: Gauge,
@@ -69,7 +91,8 @@ impl Default for Metrics {
     fn default() -> Self {
         let mut registry = Registry::with_prefix("tactician");
         let latency = Family::<RequestLabels, LatencyHistogram>::default();
-        let decisions = Family::<SourceLabels, ShardedCounter>::default();
+        let decisions = Family::<DecisionLabels, ShardedCounter>::default();
+        let propensity = Family::<SourceLabels, ShardedSum>::default();
         let retrains = Family::<OutcomeLabels, Counter>::default();
         let trainings_running = Gauge::default();
         let retrain_queue = Gauge::default();
@@ -82,16 +105,33 @@ impl Default for Metrics {
         );
         registry.register(
             "decisions",
-            "Decisions served, by policy source",
+            "Decisions served, by policy source, strategy, whether the strategy's draw chose the arm, and whether the safety envelope forced lane_keep",
             decisions.clone(),
         );
-        let decisions = [
-            PolicySource::Personal,
-            PolicySource::Population,
-            PolicySource::Default,
-        ]
-        .map(|source| {
-            decisions
+        registry.register(
+            "decision_propensity",
+            "Sum of the propensities of the decisions served, by policy source; over tactician_decisions_total of that source, their mean",
+            propensity.clone(),
+        );
+        let flag = |b: bool| if b { "true" } else { "false" };
+        let decisions = SOURCES.map(|source| {
+            STRATEGIES.map(|strategy| {
+                [false, true].map(|explored| {
+                    [false, true].map(|constrained| {
+                        decisions
+                            .get_or_create(&DecisionLabels {
+                                source: source.as_str(),
+                                strategy: strategy.as_str(),
+                                explored: flag(explored),
+                                constrained: flag(constrained),
+                            })
+                            .clone()
+                    })
+                })
+            })
+        });
+        let propensity = SOURCES.map(|source| {
+            propensity
                 .get_or_create(&SourceLabels {
                     source: source.as_str(),
                 })
@@ -122,6 +162,7 @@ impl Default for Metrics {
             registry,
             latency,
             decisions,
+            propensity,
             retrains,
             trainings_running,
             retrain_queue,
@@ -162,16 +203,16 @@ impl Metrics {
         )
     }
 
-    /// Counts one decision.
-    pub fn record_decision(&self, source: PolicySource) {
-        self.record_decisions(source, 1);
-    }
-
-    /// Counts `n` decisions from one source (a batch counts once per source).
-    pub fn record_decisions(&self, source: PolicySource, n: u64) {
-        if n > 0 {
-            self.decisions[source as usize].inc_by(n);
-        }
+    /// Counts one decision and adds its propensity.
+    pub fn record_decision(&self, d: &Decision) {
+        let source = d.policy.source as usize;
+        let strategy = STRATEGIES
+            .iter()
+            .position(|s| *s == d.strategy)
+            .unwrap_or(0);
+        self.decisions[source][strategy][usize::from(d.explored)][usize::from(d.constrained)]
+            .inc_by(1);
+        self.propensity[source].add(d.propensity);
     }
 
     /// Counts a worker step that did something.

@@ -203,6 +203,55 @@ impl EncodeMetric for ShardedCounter {
     }
 }
 
+/// One thread's part of a [`ShardedSum`]: an f64's bits.
+#[repr(align(128))]
+#[derive(Default)]
+struct SumShard(AtomicU64);
+
+/// A monotonic sum of non-negative numbers, exported as a counter.
+#[derive(Clone, Default)]
+pub struct ShardedSum {
+    shards: Arc<[SumShard; SHARDS]>,
+}
+
+impl std::fmt::Debug for ShardedSum {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_tuple("ShardedSum").field(&self.get()).finish()
+    }
+}
+
+impl ShardedSum {
+    /// Adds `x`. The shard is the calling thread's, so the exchange almost never retries.
+    pub fn add(&self, x: f64) {
+        let shard = &self.shards[shard_index()].0;
+        let _ = shard.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |bits| {
+            Some((f64::from_bits(bits) + x).to_bits())
+        });
+    }
+
+    /// The total.
+    pub fn get(&self) -> f64 {
+        self.shards
+            .iter()
+            .map(|s| f64::from_bits(s.0.load(Ordering::Relaxed)))
+            .sum()
+    }
+}
+
+impl TypedMetric for ShardedSum {
+    const TYPE: MetricType = MetricType::Counter;
+}
+
+impl EncodeMetric for ShardedSum {
+    fn encode(&self, mut encoder: MetricEncoder) -> Result<(), std::fmt::Error> {
+        encoder.encode_counter::<NoLabelSet, _, u64>(&self.get(), None)
+    }
+
+    fn metric_type(&self) -> MetricType {
+        Self::TYPE
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

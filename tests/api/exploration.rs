@@ -142,9 +142,10 @@ async fn epsilon_explores_around_the_model_and_feedback_carries_its_propensity()
     );
 
     train_keen_user(&app, "keen").await;
-    let (mut other, mut explored) = (0, 0);
+    let (mut other, mut explored, mut propensities) = (0, 0, 0.0);
     for _ in 0..200 {
         let d = app.decide("keen", ctx(50.0, 40.0, 90.0), true).await;
+        propensities += d["propensity"].as_f64().unwrap();
         assert_eq!(d["strategy"], "epsilon", "{d}");
         assert_eq!(d["policy"]["source"], "personal", "{d}");
         if d["action"] == "lane_keep" {
@@ -162,6 +163,24 @@ async fn epsilon_explores_around_the_model_and_feedback_carries_its_propensity()
         "{other} of 200 took the other arm"
     );
     assert!((50..=110).contains(&explored), "{explored} of 200 explored");
+    // The metrics count them by strategy and draw, and sum their propensities.
+    let counted = app
+        .metric_with(
+            "tactician_decisions_total",
+            r#"source="personal",strategy="epsilon",explored="true",constrained="false""#,
+        )
+        .await;
+    assert_eq!(counted, f64::from(explored));
+    let summed = app
+        .metric_with(
+            "tactician_decision_propensity_total",
+            r#"source="personal""#,
+        )
+        .await;
+    assert!(
+        (summed - propensities).abs() < 1e-6,
+        "{summed} vs {propensities}"
+    );
 
     let d = app.decide("keen", ctx(60.0, 40.0, 90.0), true).await;
     let (status, stored) = app
