@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, ctx, spawn_app_with};
+use crate::helpers::{TestApp, ctx, post_grid_events, spawn_app_with};
 
 /// Rear gap (m) and rear speed (km/h) inside the envelope of 20 m and 1.5 s.
 fn inside(rear: f64, speed: f64) -> bool {
@@ -15,21 +15,7 @@ fn inside(rear: f64, speed: f64) -> bool {
 /// Trains `user` to want a lane change everywhere: a personal model that would change lanes
 /// inside the envelope too.
 async fn train_keen_user(app: &TestApp, user: &str) {
-    let mut rng = ChaCha8Rng::seed_from_u64(4);
-    let levels = [0, 1, 2].map(|f| tactician::domain::context::FEATURES[f].levels);
-    for i in 0..60 {
-        let v = levels.map(|l| l[rng.random_range(0..l.len())]);
-        let change = rng.random_bool(0.5);
-        let (status, body) = app
-            .feedback(
-                user,
-                json!({"event_id": format!("k{i}"), "context": ctx(v[0], v[1], v[2]),
-                       "action": if change { "lane_change" } else { "lane_keep" },
-                       "reward": if change { 1 } else { -1 }}),
-            )
-            .await;
-        assert_eq!(status, StatusCode::CREATED, "{body}");
-    }
+    post_grid_events(app, user, 0, 60, 4, |_, _, _| true).await;
     let model = app.settled_model(user).await;
     assert_eq!(model["status"], "active", "{model}");
 }

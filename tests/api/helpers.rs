@@ -4,7 +4,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use rand::SeedableRng;
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -308,4 +308,33 @@ pub async fn run_sql(db: &Path, sql: &str) {
         .await
         .unwrap();
     conn.close().await.unwrap();
+}
+
+/// Posts `n` events on the paper's grid answered by `wants_change(front, rear, speed)`.
+pub async fn post_grid_events(
+    app: &TestApp,
+    user: &str,
+    first: usize,
+    n: usize,
+    seed: u64,
+    wants_change: impl Fn(f64, f64, f64) -> bool,
+) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for i in first..first + n {
+        let v: Vec<f64> = tactician::domain::context::FEATURES
+            .iter()
+            .map(|f| f.levels[rng.random_range(0..f.levels.len())])
+            .collect();
+        let change = rng.random_bool(0.5);
+        let agreed = change == wants_change(v[0], v[1], v[2]);
+        let (status, body) = app
+            .feedback(
+                user,
+                json!({"event_id": format!("g{i}"), "context": ctx(v[0], v[1], v[2]),
+                       "action": if change { "lane_change" } else { "lane_keep" },
+                       "reward": if agreed { 1 } else { -1 }}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+    }
 }

@@ -7,7 +7,9 @@ use reqwest::StatusCode;
 use serde_json::{Value, json};
 use tactician::config::ServeArgs;
 
-use crate::helpers::{ctx, run_sql, session, spawn_app, spawn_app_with, start, test_settings};
+use crate::helpers::{
+    ctx, post_grid_events, run_sql, session, spawn_app, spawn_app_with, start, test_settings,
+};
 
 /// Change lanes when the rear gap is large enough and the front gap small enough.
 fn conjunction(front: f64, rear: f64) -> bool {
@@ -200,24 +202,7 @@ async fn a_personal_model_records_the_population_version_of_its_prior() {
     )
     .await;
     // A new user on the paper's grid, where same-context pairs come quickly.
-    let mut rng = ChaCha8Rng::seed_from_u64(8);
-    for i in 0..60 {
-        let levels: Vec<f64> = tactician::domain::context::FEATURES
-            .iter()
-            .map(|f| f.levels[rng.random_range(0..f.levels.len())])
-            .collect();
-        let change = rng.random_bool(0.5);
-        let wanted = levels[1] > 30.0;
-        let (status, body) = app
-            .feedback(
-                "new",
-                json!({"event_id": format!("n{i}"), "context": ctx(levels[0], levels[1], levels[2]),
-                       "action": if change { "lane_change" } else { "lane_keep" },
-                       "reward": if change == wanted { 1 } else { -1 }}),
-            )
-            .await;
-        assert_eq!(status, StatusCode::CREATED, "{body}");
-    }
+    post_grid_events(&app, "new", 0, 60, 8, |_, rear, _| rear > 30.0).await;
     let model = app.settled_model("new").await;
     let prior = &model["training"]["prior"];
     assert_eq!(
@@ -226,35 +211,6 @@ async fn a_personal_model_records_the_population_version_of_its_prior() {
     );
     assert_eq!(prior["candidates"].as_array().unwrap().len(), 5, "{prior}");
     app.stop().await;
-}
-
-/// Posts `n` events on the paper's grid answered by `wants_change(front, rear, speed)`.
-async fn post_grid_events(
-    app: &crate::helpers::TestApp,
-    user: &str,
-    first: usize,
-    n: usize,
-    seed: u64,
-    wants_change: impl Fn(f64, f64, f64) -> bool,
-) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for i in first..first + n {
-        let v: Vec<f64> = tactician::domain::context::FEATURES
-            .iter()
-            .map(|f| f.levels[rng.random_range(0..f.levels.len())])
-            .collect();
-        let change = rng.random_bool(0.5);
-        let agreed = change == wants_change(v[0], v[1], v[2]);
-        let (status, body) = app
-            .feedback(
-                user,
-                json!({"event_id": format!("g{i}"), "context": ctx(v[0], v[1], v[2]),
-                       "action": if change { "lane_change" } else { "lane_keep" },
-                       "reward": if agreed { 1 } else { -1 }}),
-            )
-            .await;
-        assert_eq!(status, StatusCode::CREATED, "{body}");
-    }
 }
 
 /// Share of the 90 grid contexts on which the user's decisions follow `wants_change`.
