@@ -116,9 +116,11 @@ pub async fn run(
         crate::config::secs_as_millis(args.decision_ttl_secs),
         shutdown.clone(),
     ));
-    tracker.spawn(refresh_tokens(
+    decider.set_exploration_enabled(store.exploration_enabled().await?);
+    tracker.spawn(refresh_shared_state(
         Arc::clone(&store),
         Arc::clone(&tokens),
+        Arc::clone(&decider),
         shutdown.clone(),
     ));
 
@@ -201,10 +203,12 @@ async fn forget_erasures(store: Arc<dyn Store>, ttl_ms: i64, shutdown: Cancellat
     }
 }
 
-/// Re-reads the tokens whenever any process changes them, until shutdown.
-async fn refresh_tokens(
+/// Follows what any process changes for all of them, every [`REFRESH_INTERVAL`] until
+/// shutdown: the tokens (re-read when their version moves) and the exploration switch.
+async fn refresh_shared_state(
     store: Arc<dyn Store>,
     tokens: Arc<TokenRegistry>,
+    decider: Arc<Decider>,
     shutdown: CancellationToken,
 ) {
     loop {
@@ -214,6 +218,15 @@ async fn refresh_tokens(
         }
         if let Err(e) = tokens.refresh(store.as_ref()).await {
             tracing::warn!(error = %e, "could not refresh API tokens");
+        }
+        match store.exploration_enabled().await {
+            Ok(enabled) => {
+                if enabled != decider.exploration_enabled() {
+                    tracing::info!(enabled, "exploration switched");
+                }
+                decider.set_exploration_enabled(enabled);
+            }
+            Err(e) => tracing::warn!(error = %e, "could not read the exploration switch"),
         }
     }
 }

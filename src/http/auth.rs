@@ -47,7 +47,7 @@ pub fn permission<'a>(method: &Method, route: &str, user: Option<&'a str>) -> Pe
         }
         ("GET", "/v1/users/{user_id}/model") => user_or_deny(Permission::ReadUserModel),
         ("GET", "/v1/users/{user_id}/model/versions" | "/v1/users" | "/v1/population/model")
-        | ("GET", "/v1/evaluation" | "/metrics") => Permission::Read,
+        | ("GET", "/v1/evaluation" | "/metrics" | "/v1/exploration") => Permission::Read,
         _ => Permission::Admin,
     }
 }

@@ -10,8 +10,8 @@
 //! - [`fingerprint`]: what tells a retried event from a conflicting one.
 //! - [`state`]: what every handler shares; [`serve`]: accepting connections, with their
 //!   limits.
-//! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`tokens`], [`ops`]:
-//!   handlers.
+//! - [`decisions`], [`feedback`], [`models`], [`evaluation`], [`users`], [`tokens`],
+//!   [`exploration`], [`ops`]: handlers.
 
 pub mod auth;
 pub mod body;
@@ -19,6 +19,7 @@ pub mod decisions;
 pub mod edge;
 pub mod error;
 pub mod evaluation;
+pub mod exploration;
 pub mod extract;
 pub mod feedback;
 pub mod fingerprint;
@@ -76,6 +77,8 @@ pub const BATCH_BODY_LIMIT: usize = 1024 * 1024;
         tokens::create,
         tokens::list,
         tokens::revoke,
+        exploration::get_switch,
+        exploration::put_switch,
     ),
     modifiers(&BearerAuth),
     components(schemas(error::Problem)),
@@ -112,9 +115,14 @@ impl utoipa::Modify for BearerAuth {
         };
         for (path, item) in openapi.paths.paths.iter_mut() {
             let public = PUBLIC_PATHS.contains(&path.as_str());
-            for op in [&mut item.get, &mut item.post, &mut item.delete]
-                .into_iter()
-                .flatten()
+            for op in [
+                &mut item.get,
+                &mut item.post,
+                &mut item.put,
+                &mut item.delete,
+            ]
+            .into_iter()
+            .flatten()
             {
                 let responses = &mut op.responses.responses;
                 if !public {
@@ -162,7 +170,7 @@ pub struct EdgeSettings {
 }
 
 /// Every route: its template and its handlers.
-fn routes() -> [(&'static str, MethodRouter<AppState>); 16] {
+fn routes() -> [(&'static str, MethodRouter<AppState>); 17] {
     [
         ("/v1/users/{user_id}/decisions", post(decisions::decide)),
         ("/v1/decisions/batch", post(decisions::batch)),
@@ -186,6 +194,10 @@ fn routes() -> [(&'static str, MethodRouter<AppState>); 16] {
         ("/openapi.json", get(ops::openapi)),
         ("/v1/tokens", post(tokens::create).get(tokens::list)),
         ("/v1/tokens/{id}", delete(tokens::revoke)),
+        (
+            "/v1/exploration",
+            get(exploration::get_switch).put(exploration::put_switch),
+        ),
     ]
 }
 
@@ -228,7 +240,7 @@ fn cors(origins: &[String]) -> Option<CorsLayer> {
     (!origins.is_empty()).then(|| {
         CorsLayer::new()
             .allow_origin(AllowOrigin::list(origins))
-            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_methods([Method::GET, Method::POST, Method::PUT, Method::DELETE])
             .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE])
             .max_age(Duration::from_secs(600))
     })

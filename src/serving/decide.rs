@@ -1,7 +1,7 @@
 //! Choosing an arm for a user in a context, and the decision id that records it.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use serde::Serialize;
 
@@ -108,6 +108,8 @@ pub struct Decider {
     key: DecisionKey,
     nonces: Nonces,
     settings: DecisionSettings,
+    /// The fleet-wide switch (`PUT /v1/exploration`): while off, `explore: true` is greedy.
+    exploration_enabled: AtomicBool,
 }
 
 /// Distinct nonce counter values, handed to each thread in blocks: one shared counter taken
@@ -177,7 +179,23 @@ impl Decider {
             key,
             nonces: Nonces::new(nonce_seed),
             settings,
+            exploration_enabled: AtomicBool::new(true),
         }
+    }
+
+    /// The decision path's settings.
+    pub fn settings(&self) -> &DecisionSettings {
+        &self.settings
+    }
+
+    /// Whether `explore: true` may explore.
+    pub fn exploration_enabled(&self) -> bool {
+        self.exploration_enabled.load(Ordering::Relaxed)
+    }
+
+    /// Follows the stored switch.
+    pub fn set_exploration_enabled(&self, enabled: bool) {
+        self.exploration_enabled.store(enabled, Ordering::Relaxed);
     }
 
     /// The key that checks decision ids.
@@ -221,6 +239,7 @@ impl Decider {
         let scores: Option<Scores> = evaluated.map(|(_, s)| s);
         let greedy = evaluated.map(|(a, _)| a);
         // The draw is the nonce mixed once more: the id carries the nonce, not the draw.
+        let explore = explore && self.exploration_enabled();
         let (choice, constraint) = choose(&self.settings, &context, greedy, explore, mix(nonce));
         let (source, model_version) = match &served {
             Some((source, p)) => (*source, Some(p.version)),

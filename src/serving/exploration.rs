@@ -114,6 +114,11 @@ impl Exploration {
         self.strategy
     }
 
+    /// ε (1 under `uniform`, where every exploring decision is the coin's).
+    pub fn epsilon(&self) -> f64 {
+        self.epsilon
+    }
+
     /// The arm for a decision that asked to explore, from the policy's own arm (`None`
     /// without a model: then the coin) and the decision's random `draw`.
     pub fn choose(&self, greedy: Option<Action>, draw: u64) -> Choice {

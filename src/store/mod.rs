@@ -9,6 +9,7 @@
 //! - [`population`]: the population model's inputs and versions.
 //! - [`demonstrations`]: the users' test sets.
 //! - [`tokens`]: API tokens.
+//! - [`exploration`]: the fleet-wide exploration switch.
 //!
 //! Each of those modules declares one role trait; [`Store`] is all of them, and is what the
 //! HTTP layer and the worker hold. [`sqlite::SqliteStore`] is the embedded implementation,
@@ -18,6 +19,7 @@
 pub mod database;
 pub mod demonstrations;
 pub mod error;
+pub mod exploration;
 pub mod feedback;
 pub mod models;
 pub mod population;
@@ -28,6 +30,7 @@ pub mod users;
 pub use database::Database;
 pub use demonstrations::Demonstrations;
 pub use error::StoreError;
+pub use exploration::ExplorationSwitch;
 pub use feedback::FeedbackLog;
 pub use models::Models;
 pub use population::PopulationModels;
@@ -39,12 +42,26 @@ use models::ServedPolicy;
 
 /// Everything Tactician needs from durable storage: every role trait at once.
 pub trait Store:
-    Database + FeedbackLog + Models + Users + PopulationModels + Demonstrations + Tokens
+    Database
+    + FeedbackLog
+    + Models
+    + Users
+    + PopulationModels
+    + Demonstrations
+    + Tokens
+    + ExplorationSwitch
 {
 }
 
 impl<T> Store for T where
-    T: Database + FeedbackLog + Models + Users + PopulationModels + Demonstrations + Tokens
+    T: Database
+        + FeedbackLog
+        + Models
+        + Users
+        + PopulationModels
+        + Demonstrations
+        + Tokens
+        + ExplorationSwitch
 {
 }
 

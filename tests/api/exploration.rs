@@ -204,3 +204,117 @@ fn exploration_and_envelope_settings_are_refused_at_start_when_invalid() {
         assert!(refused.contains(says), "{bad:?}: {refused}");
     }
 }
+
+/// Sends `body` (or nothing) to `path` with a bearer token.
+async fn call(
+    app: &TestApp,
+    method: reqwest::Method,
+    path: &str,
+    token: &str,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
+    let mut request = app.client.request(method, app.url(path)).bearer_auth(token);
+    if let Some(body) = body {
+        request = request.json(&body);
+    }
+    let response = request.send().await.unwrap();
+    let status = response.status();
+    (status, response.json().await.unwrap_or(Value::Null))
+}
+
+/// The strategy an exploring decision for a user without a model gets from `app`.
+async fn exploring_strategy(app: &TestApp, token: &str) -> Value {
+    let body = json!({"context": ctx(50.0, 30.0, 90.0), "explore": true});
+    let (status, d) = call(
+        app,
+        reqwest::Method::POST,
+        "/v1/users/car-9/decisions",
+        token,
+        Some(body),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{d}");
+    if d["strategy"] == "greedy" {
+        assert_eq!(
+            (&d["explored"], &d["propensity"]),
+            (&json!(false), &json!(1.0)),
+            "{d}"
+        );
+    }
+    d["strategy"].clone()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_admin_switches_exploration_off_for_every_process_and_it_stays_off() {
+    use std::time::Duration;
+
+    use crate::helpers::{create_token, eventually, start, test_settings};
+    use reqwest::Method;
+
+    let app = spawn_app_with(|_| {}).await;
+    let (_, admin) = create_token(&app, None, json!({"role": "admin"})).await;
+    let (_, fleet) = create_token(&app, Some(&admin), json!({"role": "fleet"})).await;
+    let (_, dashboard) = create_token(&app, Some(&admin), json!({"role": "dashboard"})).await;
+    let mut api_args = test_settings(&app.db_path);
+    api_args.role = tactician::config::ProcessRole::Api;
+    let other = start(api_args.clone(), app.db_path.clone()).await;
+
+    let (status, view) = call(&app, Method::GET, "/v1/exploration", &dashboard, None).await;
+    assert_eq!(status, StatusCode::OK, "{view}");
+    assert_eq!(
+        view,
+        json!({"enabled": true, "strategy": "epsilon", "epsilon": 0.1})
+    );
+    for token in [&fleet, &dashboard] {
+        let off = Some(json!({"enabled": false}));
+        let (status, _) = call(&app, Method::PUT, "/v1/exploration", token, off).await;
+        assert_eq!(status, StatusCode::FORBIDDEN);
+    }
+    let (status, problem) = call(
+        &app,
+        Method::PUT,
+        "/v1/exploration",
+        &admin,
+        Some(json!({"enabled": "no"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
+    assert_eq!(problem["errors"][0]["pointer"], "/enabled", "{problem}");
+    assert_eq!(
+        exploring_strategy(&other, &fleet).await,
+        "uniform",
+        "a refused switch changed nothing"
+    );
+
+    let off = Some(json!({"enabled": false}));
+    let (status, view) = call(&app, Method::PUT, "/v1/exploration", &admin, off).await;
+    assert_eq!(status, StatusCode::OK, "{view}");
+    assert_eq!(view["enabled"], false);
+    // This process at once, the other within a second (it polls every 250 ms).
+    assert_eq!(exploring_strategy(&app, &fleet).await, "greedy");
+    eventually(
+        Duration::from_secs(2),
+        "the other process to stop exploring",
+        || async { (exploring_strategy(&other, &fleet).await == "greedy").then_some(()) },
+    )
+    .await;
+
+    // Stored: a restarted process starts with exploration off.
+    other.stop().await;
+    let other = start(api_args, app.db_path.clone()).await;
+    assert_eq!(exploring_strategy(&other, &fleet).await, "greedy");
+    let (_, view) = call(&other, Method::GET, "/v1/exploration", &admin, None).await;
+    assert_eq!(view["enabled"], false);
+
+    let on = Some(json!({"enabled": true}));
+    let (status, _) = call(&other, Method::PUT, "/v1/exploration", &admin, on).await;
+    assert_eq!(status, StatusCode::OK);
+    eventually(
+        Duration::from_secs(2),
+        "the first process to explore again",
+        || async { (exploring_strategy(&app, &fleet).await == "uniform").then_some(()) },
+    )
+    .await;
+    other.stop().await;
+    app.stop().await;
+}

@@ -34,7 +34,7 @@ async fn the_server_serves_the_committed_document_and_routes_every_operation() {
     assert_eq!(served, committed);
     let doc: Value = serde_json::from_str(&committed).unwrap();
     let paths = doc["paths"].as_object().unwrap();
-    assert_eq!(paths.len(), 16, "{:?}", paths.keys().collect::<Vec<_>>());
+    assert_eq!(paths.len(), 17, "{:?}", paths.keys().collect::<Vec<_>>());
     for path in paths.keys() {
         assert!(
             tactician::http::route_templates().contains(&path.as_str()),
@@ -48,7 +48,7 @@ async fn the_server_serves_the_committed_document_and_routes_every_operation() {
         for method in ops.as_object().unwrap().keys() {
             let m = reqwest::Method::from_bytes(method.to_uppercase().as_bytes()).unwrap();
             let mut request = app.client.request(m, app.url(&concrete));
-            if method == "post" {
+            if method == "post" || method == "put" {
                 request = request
                     .header("content-type", "application/json")
                     .body("{}");

@@ -17,6 +17,7 @@
 mod commit_window;
 pub mod connection;
 mod demonstrations;
+mod exploration;
 mod feedback;
 mod group_commit;
 mod models;
