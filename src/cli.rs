@@ -135,7 +135,8 @@ pub struct ReproduceArgs {
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
     /// Which protocol: the paper's (its method, then the default settings), a fleet beyond
-    /// it, or drivers whose tastes change (the last two use `--seed-base` as their seed).
+    /// it, drivers whose tastes change, or learning on the road by each exploration strategy
+    /// (the last three use `--seed-base` as their seed).
     #[arg(long, value_enum, default_value_t = Protocol::Paper)]
     pub protocol: Protocol,
 }
@@ -149,6 +150,9 @@ pub enum Protocol {
     Fleet,
     /// Drivers whose rule changes after 180 events.
     Drift,
+    /// Learning on the road: decisions by each exploration strategy, answered and learned
+    /// from as they come.
+    Online,
 }
 
 /// Runs `reproduce`, printing the report to stdout and a progress bar to stderr.
@@ -194,6 +198,20 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Box<dyn std::error::Error>>
             let report = crate::sim::drift::run(args.seed_base, &settings, 200);
             print(
                 crate::sim::drift::render(&report),
+                serde_json::to_string_pretty(&report)?,
+            );
+        }
+        Protocol::Online => {
+            let settings = crate::sim::fleet::defaults(hyperparams);
+            let strategies = [("uniform", 1.0), ("epsilon", 0.1)];
+            let report = crate::sim::online::run(
+                args.seed_base,
+                crate::sim::online::ROUNDS,
+                &settings,
+                &strategies,
+            );
+            print(
+                crate::sim::online::render(&report),
                 serde_json::to_string_pretty(&report)?,
             );
         }

@@ -4,11 +4,12 @@
 //! - [`reproduce`]: the paper's protocol over many seeds through the real gate and trainer.
 //! - [`drivers`]: a fleet of simulated drivers beyond the paper: continuous contexts, rule
 //!   families, unreliable answerers, changing tastes.
-//! - [`fleet`], [`drift`]: the fleet and drift protocols.
+//! - [`fleet`], [`drift`], [`online`]: the fleet, drift and online protocols.
 
 pub mod drift;
 pub mod drivers;
 pub mod fleet;
+pub mod online;
 pub mod reproduce;
 pub mod subjects;
 
