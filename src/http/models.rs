@@ -18,6 +18,7 @@ use crate::learn::learner::LearnerName;
 use crate::learn::selection::{CandidateScore, PriorRecord, SelectionMethod};
 use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::{CurvePoint, StopReason};
+use crate::metrics::DecisionTally;
 use crate::store::models::{GateState, VersionRow};
 use crate::store::population::PopulationVersion;
 
@@ -167,6 +168,9 @@ pub struct PopulationModel {
     pub trained_at: Option<Timestamp>,
     /// How it was trained.
     pub training: Option<TrainingView>,
+    /// The decisions this process served since it started, by policy source (each process
+    /// counts its own).
+    pub decisions: Vec<DecisionTally>,
 }
 
 pub(super) fn status_of(active: bool, gate: Option<&GateState>) -> Status {
@@ -357,5 +361,6 @@ pub async fn population(State(state): State<AppState>) -> Result<Json<Population
         accuracy: population_accuracy(shown),
         trained_at: shown.map(|v| v.trained_at),
         training: shown.map(|v| training_view(&v.report)),
+        decisions: state.metrics.decisions_by_source(),
     }))
 }

@@ -215,6 +215,45 @@ impl Metrics {
         self.propensity[source].add(d.propensity);
     }
 
+    /// This process's decisions so far, by policy source.
+    pub fn decisions_by_source(&self) -> Vec<DecisionTally> {
+        SOURCES
+            .iter()
+            .zip(&self.decisions)
+            .zip(&self.propensity)
+            .map(|((source, by_strategy), propensity)| {
+                let mut tally = DecisionTally {
+                    source: *source,
+                    decisions: 0,
+                    greedy: 0,
+                    uniform: 0,
+                    epsilon: 0,
+                    explored: 0,
+                    constrained: 0,
+                    mean_propensity: None,
+                };
+                for (strategy, by_explored) in STRATEGIES.iter().zip(by_strategy) {
+                    for (explored, by_constrained) in by_explored.iter().enumerate() {
+                        for (constrained, counter) in by_constrained.iter().enumerate() {
+                            let n = counter.get();
+                            tally.decisions += n;
+                            *match strategy {
+                                Strategy::Greedy => &mut tally.greedy,
+                                Strategy::Uniform => &mut tally.uniform,
+                                Strategy::Epsilon => &mut tally.epsilon,
+                            } += n;
+                            tally.explored += n * explored as u64;
+                            tally.constrained += n * constrained as u64;
+                        }
+                    }
+                }
+                tally.mean_propensity =
+                    (tally.decisions > 0).then(|| propensity.get() / tally.decisions as f64);
+                tally
+            })
+            .collect()
+    }
+
     /// Counts a worker step that did something.
     pub fn record_retrain(&self, outcome: RetrainOutcome) {
         self.retrains
@@ -236,6 +275,27 @@ impl Metrics {
         let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);
         out
     }
+}
+
+/// This process's decisions from one policy source since it started.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct DecisionTally {
+    /// `personal`, `population` or `default`.
+    pub source: PolicySource,
+    /// Decisions served.
+    pub decisions: u64,
+    /// Of them, chosen greedily (`explore: false`, or exploration switched off).
+    pub greedy: u64,
+    /// Chosen by the coin.
+    pub uniform: u64,
+    /// Chosen by ε-greedy.
+    pub epsilon: u64,
+    /// Whose arm came from the strategy's draw.
+    pub explored: u64,
+    /// Forced to `lane_keep` by the safety envelope.
+    pub constrained: u64,
+    /// Mean propensity; null before any decision.
+    pub mean_propensity: Option<f64>,
 }
 
 /// What a worker step did, in the retrain counter's words.

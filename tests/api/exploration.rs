@@ -107,6 +107,20 @@ async fn no_decision_crosses_the_envelope_single_or_batch() {
     assert_eq!(status, StatusCode::CREATED, "{stored}");
     assert_eq!(stored["propensity"], 1.0, "{stored}");
     assert_eq!(stored["action"], "lane_keep", "{stored}");
+
+    // The population view tallies this process's decisions by source.
+    let (_, population) = app.get("/v1/population/model").await;
+    let tallies = population["decisions"].as_array().unwrap();
+    let total = |field: &str| -> u64 { tallies.iter().map(|t| t[field].as_u64().unwrap()).sum() };
+    assert_eq!(total("decisions"), 401, "{population}");
+    assert_eq!(
+        total("constrained"),
+        u64::from(inside_count) + 1,
+        "{population}"
+    );
+    assert_eq!(total("greedy") + total("uniform") + total("epsilon"), 401);
+    let personal = tallies.iter().find(|t| t["source"] == "personal").unwrap();
+    assert_eq!(personal["decisions"], 201, "{personal}");
     app.stop().await;
 }
 
