@@ -1,7 +1,7 @@
 //! Prometheus metrics: requests and latencies by method, route and status (shed requests
 //! included; unknown routes and methods are not counted), decisions by policy source,
-//! strategy, exploration and constraint with the sum of their propensities, retrains by verdict, trainings running, write batch sizes, and the retrain queue (read at
-//! scrape).
+//! strategy, exploration and constraint with the sum of their propensities, retrains by
+//! verdict, trainings running, write batch sizes, and the retrain queue (read at scrape).
 
 mod sharded;
 
@@ -206,10 +206,8 @@ impl Metrics {
     /// Counts one decision and adds its propensity.
     pub fn record_decision(&self, d: &Decision) {
         let source = d.policy.source as usize;
-        let strategy = STRATEGIES
-            .iter()
-            .position(|s| *s == d.strategy)
-            .unwrap_or(0);
+        // Decision-id codes are the order of STRATEGIES.
+        let strategy = usize::from(d.strategy.code());
         self.decisions[source][strategy][usize::from(d.explored)][usize::from(d.constrained)]
             .inc_by(1);
         self.propensity[source].add(d.propensity);
@@ -325,6 +323,21 @@ impl RetrainOutcome {
             Self::UserGone => "user_gone",
             Self::Failed => "failed",
             Self::Population => "population",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_strategy_code_indexes_its_counters() {
+        for (i, strategy) in STRATEGIES.iter().enumerate() {
+            assert_eq!(usize::from(strategy.code()), i, "{strategy:?}");
+        }
+        for (i, source) in SOURCES.iter().enumerate() {
+            assert_eq!(*source as usize, i, "{source:?}");
         }
     }
 }
