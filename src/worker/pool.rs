@@ -39,6 +39,7 @@ pub enum TrainingFailed {
 /// A fixed number of training threads taking jobs in order.
 pub struct TrainingPool {
     jobs: mpsc::Sender<Job>,
+    running: Gauge,
 }
 
 impl TrainingPool {
@@ -50,7 +51,6 @@ impl TrainingPool {
         let queue = Arc::new(Mutex::new(queue));
         for i in 0..threads.max(1) {
             let queue = Arc::clone(&queue);
-            let running = running.clone();
             std::thread::Builder::new()
                 .name(format!("tactician-train-{i}"))
                 .spawn(move || {
@@ -61,18 +61,13 @@ impl TrainingPool {
                         // The lock is held only while waiting for the next job.
                         let next = queue.lock().unwrap_or_else(|p| p.into_inner()).recv();
                         match next {
-                            // A job catches its own panic, so the count always comes down.
-                            Ok(job) => {
-                                running.inc();
-                                job();
-                                running.dec();
-                            }
+                            Ok(job) => job(),
                             Err(_) => return,
                         }
                     }
                 })?;
         }
-        Ok(Self { jobs })
+        Ok(Self { jobs, running })
     }
 
     /// Runs `work` on a training thread and waits for its result.
@@ -81,9 +76,14 @@ impl TrainingPool {
         work: impl FnOnce() -> T + Send + 'static,
     ) -> Result<T, TrainingFailed> {
         let (done, result) = oneshot::channel();
+        let running = self.running.clone();
+        // Counted while on a thread; the count comes down (a panic is caught) before the
+        // result is sent, so whoever awaits it never sees the job still running.
         let job: Job = Box::new(move || {
+            running.inc();
             let outcome =
                 catch_unwind(AssertUnwindSafe(work)).map_err(|_| TrainingFailed::Panicked);
+            running.dec();
             let _ = done.send(outcome);
         });
         self.jobs.send(job).map_err(|_| TrainingFailed::Cancelled)?;
