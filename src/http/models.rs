@@ -15,6 +15,7 @@ use crate::learn::Demonstration;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::Verdict;
 use crate::learn::learner::LearnerName;
+use crate::learn::off_policy::OffPolicyReport;
 use crate::learn::selection::{CandidateScore, PriorRecord, SelectionMethod};
 use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::{CurvePoint, StopReason};
@@ -86,6 +87,10 @@ pub struct TrainingView {
     /// The population model frozen into this one as its prior: its version, the events it
     /// counts for (chosen on held-out answers) and the personal share; null without one.
     pub prior: Option<PriorRecord>,
+    /// Off-policy estimates of the coin and of the model published before, on the logged
+    /// decisions with known propensities (each candidate's own is in `candidates`); null for
+    /// models from before the estimates.
+    pub off_policy: Option<OffPolicyReport>,
 }
 
 /// `GET /v1/users/{user_id}/model`.
@@ -209,6 +214,7 @@ fn training_view(report: &crate::learn::trainer::TrainingReport) -> TrainingView
         curve: (report.learner == LearnerName::Paper).then(|| report.curve.clone()),
         prior: report.prior.clone(),
         span: report.span.clone(),
+        off_policy: report.off_policy,
     }
 }
 

@@ -167,6 +167,7 @@ mod tests {
                 candidates: Vec::new(),
                 prior: None,
                 span: None,
+                off_policy: None,
             },
         })
     }

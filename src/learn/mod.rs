@@ -4,6 +4,8 @@
 //! - [`network`]: the paper's policy network, its forward pass and gradient.
 //! - [`features`], [`logistic`]: the logistic learners' feature bases and Newton fit.
 //! - [`selection`]: choosing a learner per user by cross-validation.
+//! - [`off_policy`]: how often a user would agree with a policy, from decisions logged under
+//!   another.
 //! - [`trainer`]: gradient ascent on J(θ) with the paper's stop rule; [`hyperparams`]: its
 //!   settings, checked once.
 //! - [`span`]: which of a user's events to train on when their tastes changed.
@@ -21,6 +23,7 @@ pub mod learner;
 pub mod logistic;
 pub mod model;
 pub mod network;
+pub mod off_policy;
 #[cfg(test)]
 mod properties;
 pub mod selection;

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::Feedback;
 use super::hyperparams::ValidHyperparams;
 use super::learner::{Fitted, Learner, LearnerName};
+use super::off_policy::{self, Estimate, OffPolicyReport};
 use super::split::{position, split_feedback};
 use super::trainer::TrainError;
 pub use prior::{PRIOR_EVENTS, Prior, PriorCandidate, PriorRecord};
@@ -94,6 +95,10 @@ pub struct CandidateScore {
     /// early because it could no longer be chosen.
     #[serde(default)]
     pub folds: u32,
+    /// Its off-policy estimate on the held-out events with known propensities, each scored
+    /// by the fit that did not see it; null without such events.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub off_policy: Option<Estimate>,
 }
 
 /// The fold of an event, 0..k, from the hash of its id. The hash is domain-separated from
@@ -170,11 +175,33 @@ pub fn select(
         accuracy = blended;
         fitted.report.prior = Some(record);
     }
+    for s in &mut scored {
+        s.score.off_policy = cross_fitted(&s.held_out, events);
+    }
     fitted.report.validation_accuracy = accuracy;
     fitted.report.learner = learner.name();
     fitted.report.selection = settings.method;
     fitted.report.candidates = scored.iter().map(|s| s.score).collect();
+    fitted.report.off_policy = Some(OffPolicyReport {
+        uniform: off_policy::of_uniform(events.iter().map(|(_, f)| f)),
+        active: None,
+    });
     Ok(fitted)
+}
+
+/// A candidate's off-policy estimate from its held-out answers: the arm its fold's fit chose
+/// on each event is the implied action if it was right, the other one if not.
+fn cross_fitted(answers: &[HeldOut], events: &[(String, Feedback)]) -> Option<Estimate> {
+    off_policy::estimate(answers.iter().filter_map(|h| {
+        let f = &events.get(h.event)?.1;
+        let implied = f.implied_action();
+        let arm = if h.correct { implied } else { implied.other() };
+        Some(off_policy::Logged {
+            target: f64::from(u8::from(arm == f.action)),
+            propensity: f.propensity?,
+            agreed: f.reward == crate::domain::action::Reward::Agree,
+        })
+    }))
 }
 
 /// Fits a learner on all of `events`; one that holds out trains on the hash split's training

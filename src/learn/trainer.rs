@@ -17,6 +17,7 @@ use super::Feedback;
 use super::hyperparams::{Regularization, ValidHyperparams};
 use super::learner::LearnerName;
 use super::network::{Policy, Sample};
+use super::off_policy::OffPolicyReport;
 use super::selection::{CandidateScore, PriorRecord, SelectionMethod};
 use super::span::TrainingSpan;
 use crate::domain::action::Action;
@@ -75,6 +76,10 @@ pub struct TrainingReport {
     /// The span of the user's events it was trained on; absent for models from before spans.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub span: Option<TrainingSpan>,
+    /// Off-policy estimates for the coin and the model published before (the candidates'
+    /// own are in `candidates`); absent for the paper's trainer alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub off_policy: Option<OffPolicyReport>,
 }
 
 /// A candidate model and how it was trained.
@@ -342,6 +347,7 @@ fn run(
             candidates: Vec::new(),
             prior: None,
             span: None,
+            off_policy: None,
         },
         policy,
     })

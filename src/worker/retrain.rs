@@ -7,6 +7,7 @@ use super::schedule::{Claim, Schedule, Settled};
 use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
 use crate::learn::gate::evaluate;
+use crate::learn::off_policy::of_model;
 use crate::learn::selection::{Prior, select};
 use crate::learn::span::{Published, choose_span, recent_start};
 use crate::store::StoreError;
@@ -135,6 +136,12 @@ impl Worker {
                 let record = choice.record(&data.events, &data.occurred_at);
                 if let Some(c) = &mut outcome.candidate {
                     c.report.span = Some(record.clone());
+                    // The model this candidate would replace, on the same logged decisions.
+                    if let (Some(report), Some(active)) =
+                        (&mut c.report.off_policy, &data.published)
+                    {
+                        report.active = of_model(&active.model, span.iter().map(|(_, f)| f));
+                    }
                 }
                 (span.len(), choice.span, record, outcome)
             })

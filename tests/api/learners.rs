@@ -29,12 +29,14 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
     // The learners' defaults; decisions log by the coin, so every propensity is 0.5.
     let app = spawn_app_with(|a| a.decisions.exploration = "uniform".into()).await;
     let mut rng = ChaCha8Rng::seed_from_u64(19);
+    let mut agreements = 0;
     // Exploring decisions answered by the rule: the fleet's own logging, propensity 0.5.
     for _ in 0..180 {
         let (front, rear, speed) = random_context(&mut rng);
         let d = app.decide("car-1", ctx(front, rear, speed), true).await;
         assert_eq!(d["propensity"], 0.5);
         let agreed = (d["action"] == "lane_change") == conjunction(front, rear);
+        agreements += u32::from(agreed);
         let (status, body) = app
             .feedback(
                 "car-1",
@@ -60,6 +62,25 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
         "the reported validation accuracy is the winner's cross-validated one: {model}"
     );
     assert!(validation >= 0.85, "{model}");
+    // Off-policy: the coin, which logged every decision, is estimated by the plain agreement
+    // rate; the winner, scored fold by fold on decisions it did not see, does far better.
+    let uniform = &training["off_policy"]["uniform"];
+    assert_eq!(uniform["events"], 180, "{training}");
+    let rate = f64::from(agreements) / 180.0;
+    assert!(
+        (uniform["snips"].as_f64().unwrap() - rate).abs() < 1e-12,
+        "{training}"
+    );
+    let winner = candidates
+        .iter()
+        .find(|c| c["learner"] == learner && c["cv_accuracy"] == validation)
+        .unwrap();
+    let estimate = &winner["off_policy"];
+    assert!(estimate["events"].as_u64().unwrap() > 50, "{winner}");
+    assert!(
+        estimate["snips_low"].as_f64().unwrap() > rate + 0.1,
+        "{winner} vs {rate}"
+    );
 
     // The published model decides fresh contexts by the rule.
     let mut agree = 0;
@@ -73,6 +94,34 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
 
     let (_, versions) = app.get("/v1/users/car-1/model/versions").await;
     assert_eq!(versions["versions"][0]["training"], *training);
+
+    // Ten more logged decisions: the next candidate is estimated beside the published model,
+    // on the same 190 logged decisions.
+    let before = model["active_version"].as_i64().unwrap();
+    for _ in 0..10 {
+        let (front, rear, speed) = random_context(&mut rng);
+        let d = app.decide("car-1", ctx(front, rear, speed), true).await;
+        let agreed = (d["action"] == "lane_change") == conjunction(front, rear);
+        let body = json!({"decision_id": d["decision_id"], "reward": if agreed { 1 } else { -1 }});
+        assert_eq!(app.feedback("car-1", body).await.0, StatusCode::CREATED);
+    }
+    let next = crate::helpers::eventually(
+        std::time::Duration::from_secs(60),
+        "the next training",
+        || async {
+            let (_, m) = app.model("car-1").await;
+            (m["pending_retrain"] == false
+                && m["training"]["off_policy"]["uniform"]["events"] == 190)
+                .then_some(m)
+        },
+    )
+    .await;
+    let active = &next["training"]["off_policy"]["active"];
+    assert_eq!(active["events"], 190, "{next}");
+    assert!(
+        active["snips"].as_f64().unwrap() > 0.8,
+        "{next} (published {before})"
+    );
     app.stop().await;
 }
 

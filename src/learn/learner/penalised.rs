@@ -92,6 +92,7 @@ impl PenalisedLogistic {
                 candidates: Vec::new(),
                 prior: None,
                 span: None,
+                off_policy: None,
             },
             model,
         })

@@ -233,6 +233,7 @@ fn scored(parameters: usize, strength: Option<f64>, accuracy: f64, se: f64) -> S
             cv_accuracy: Some(accuracy),
             standard_error: Some(se),
             folds: 5,
+            off_policy: None,
         },
         parameters,
         complete: true,
