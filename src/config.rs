@@ -67,6 +67,10 @@ pub struct ServeArgs {
     /// Gate step 3: candidate validation accuracy needed to publish.
     #[arg(long, env = "TACTICIAN_MIN_VALIDATION_ACCURACY", default_value_t = 0.7)]
     pub min_validation_accuracy: f64,
+    /// Gate step 4: `snips` keeps a candidate whose off-policy interval lies below the
+    /// published model's estimate from being published; `off` skips the step.
+    #[arg(long, env = "TACTICIAN_PROMOTION_CHECK", value_enum, default_value_t = PromotionCheck::Snips)]
+    pub promotion_check: PromotionCheck,
 
     /// Candidate learners: a comma list of `paper`, `additive`, `grid`, or `all`.
     #[arg(long, env = "TACTICIAN_LEARNERS", default_value = "all", value_parser = learner_list)]
@@ -227,6 +231,7 @@ impl ServeArgs {
             min_pairs: self.min_pairs,
             min_consistency: self.min_consistency,
             min_validation_accuracy: self.min_validation_accuracy,
+            promotion_check: self.promotion_check == PromotionCheck::Snips,
         }
     }
 
@@ -308,6 +313,15 @@ impl ServeArgs {
             poll_interval: Duration::from_secs(1),
         })
     }
+}
+
+/// Gate step 4.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PromotionCheck {
+    /// Compare the candidate's SNIPS interval with the published model's estimate.
+    Snips,
+    /// Skip the step (the paper's gate).
+    Off,
 }
 
 /// A setting that is on or off.

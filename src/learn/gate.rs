@@ -21,6 +21,10 @@ pub struct GateSettings {
     pub min_consistency: f64,
     /// Candidate validation accuracy needed to publish (0.7).
     pub min_validation_accuracy: f64,
+    /// Step 4, the promotion check: a candidate whose off-policy interval lies wholly below
+    /// the published model's estimate is not published (on, `snips`; off for the paper).
+    #[serde(default)]
+    pub promotion_check: bool,
 }
 
 impl Default for GateSettings {
@@ -30,8 +34,48 @@ impl Default for GateSettings {
             min_pairs: 10,
             min_consistency: 0.6,
             min_validation_accuracy: 0.7,
+            promotion_check: true,
         }
     }
+}
+
+/// Logged decisions with known propensities a user needs before step 4 judges.
+pub const MIN_LOGGED_FOR_PROMOTION: u32 = 50;
+
+/// Step 4, after a candidate passed step 3 and its report holds the published model's
+/// off-policy estimate: a candidate whose SNIPS interval lies wholly below that estimate is
+/// recorded with the reason and not published. Skipped, and the verdict says why, before a
+/// published model or with fewer than [`MIN_LOGGED_FOR_PROMOTION`] logged decisions.
+pub fn check_promotion(outcome: &mut GateOutcome, settings: &GateSettings) {
+    let Some(candidate) = &outcome.candidate else {
+        return;
+    };
+    if !settings.promotion_check || outcome.verdict != Verdict::Passed {
+        return;
+    }
+    let report = candidate.report.off_policy.unwrap_or_default();
+    let logged = report.chosen.map_or(0, |e| e.events);
+    let reason = match (report.chosen, report.active) {
+        (_, None) => "promotion check skipped: no published model to compare with".to_string(),
+        (Some(chosen), Some(active)) if logged >= MIN_LOGGED_FOR_PROMOTION => {
+            let below = chosen.snips_high < active.snips;
+            if below {
+                outcome.verdict = Verdict::Gated;
+            }
+            format!(
+                "candidate SNIPS {:.3} [{:.3}, {:.3}] {} the published model's {:.3} on {logged} logged decisions",
+                chosen.snips,
+                chosen.snips_low,
+                chosen.snips_high,
+                if below { "lies below" } else { "reaches" },
+                active.snips
+            )
+        }
+        _ => format!(
+            "promotion check skipped: {logged} logged decisions with known propensities (needs {MIN_LOGGED_FOR_PROMOTION})"
+        ),
+    };
+    outcome.reasons.push(reason);
 }
 
 /// The gate's verdict.
@@ -235,5 +279,86 @@ mod tests {
         });
         assert_eq!(o.verdict, Verdict::Gated);
         assert!(o.reasons[2].contains("validation set is empty"));
+    }
+
+    fn estimate(events: u32, snips: f64, half_width: f64) -> crate::learn::off_policy::Estimate {
+        crate::learn::off_policy::Estimate {
+            events,
+            ips: snips,
+            snips,
+            snips_low: snips - half_width,
+            snips_high: snips + half_width,
+        }
+    }
+
+    /// A passed outcome whose candidate's off-policy report holds `chosen` and `active`.
+    fn passed_with(
+        chosen: crate::learn::off_policy::Estimate,
+        active: Option<crate::learn::off_policy::Estimate>,
+    ) -> GateOutcome {
+        let mut outcome = evaluate(40, counts(12, 12), &GateSettings::default(), || {
+            candidate(0.9)
+        });
+        assert_eq!(outcome.verdict, Verdict::Passed);
+        if let Some(c) = &mut outcome.candidate {
+            c.report.off_policy = Some(crate::learn::off_policy::OffPolicyReport {
+                chosen: Some(chosen),
+                uniform: None,
+                active,
+            });
+        }
+        outcome
+    }
+
+    #[test]
+    fn step_4_keeps_back_a_candidate_whose_interval_lies_below_the_published_model() {
+        let settings = GateSettings::default();
+        let mut below = passed_with(estimate(60, 0.6, 0.1), Some(estimate(60, 0.8, 0.05)));
+        check_promotion(&mut below, &settings);
+        assert_eq!(below.verdict, Verdict::Gated);
+        assert!(
+            below.reasons[3].contains("lies below"),
+            "{:?}",
+            below.reasons
+        );
+        assert!(below.candidate.is_some(), "recorded, not published");
+
+        let mut reaches = passed_with(estimate(60, 0.72, 0.1), Some(estimate(60, 0.8, 0.05)));
+        check_promotion(&mut reaches, &settings);
+        assert_eq!(reaches.verdict, Verdict::Passed);
+        assert!(
+            reaches.reasons[3].contains("reaches"),
+            "{:?}",
+            reaches.reasons
+        );
+
+        let mut few = passed_with(estimate(30, 0.2, 0.1), Some(estimate(30, 0.8, 0.05)));
+        check_promotion(&mut few, &settings);
+        assert_eq!(few.verdict, Verdict::Passed);
+        assert!(
+            few.reasons[3].contains("30 logged decisions"),
+            "{:?}",
+            few.reasons
+        );
+
+        let mut first = passed_with(estimate(60, 0.2, 0.1), None);
+        check_promotion(&mut first, &settings);
+        assert_eq!(first.verdict, Verdict::Passed);
+        assert!(
+            first.reasons[3].contains("no published model"),
+            "{:?}",
+            first.reasons
+        );
+
+        let off = GateSettings {
+            promotion_check: false,
+            ..settings
+        };
+        let mut unchecked = passed_with(estimate(60, 0.6, 0.1), Some(estimate(60, 0.8, 0.05)));
+        check_promotion(&mut unchecked, &off);
+        assert_eq!(
+            (unchecked.verdict, unchecked.reasons.len()),
+            (Verdict::Passed, 3)
+        );
     }
 }

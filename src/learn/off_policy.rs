@@ -41,8 +41,11 @@ pub struct Estimate {
 
 /// Beside the candidates' own estimates (each fold's events scored by a fit that did not see
 /// them): the same for the coin and for the model published before this training.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OffPolicyReport {
+    /// The chosen candidate's own (cross-fitted) estimate.
+    #[serde(default)]
+    pub chosen: Option<Estimate>,
     /// The uniform policy (propensity ½ for either arm).
     pub uniform: Option<Estimate>,
     /// The published model on the same events; it was trained on most of them, so this is

@@ -183,6 +183,7 @@ pub fn select(
     fitted.report.selection = settings.method;
     fitted.report.candidates = scored.iter().map(|s| s.score).collect();
     fitted.report.off_policy = Some(OffPolicyReport {
+        chosen: scored[winner].score.off_policy,
         uniform: off_policy::of_uniform(events.iter().map(|(_, f)| f)),
         active: None,
     });

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use super::schedule::{Claim, Schedule, Settled};
 use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
-use crate::learn::gate::evaluate;
+use crate::learn::gate::{check_promotion, evaluate};
 use crate::learn::off_policy::of_model;
 use crate::learn::selection::{Prior, select};
 use crate::learn::span::{Published, choose_span, recent_start};
@@ -143,6 +143,7 @@ impl Worker {
                         report.active = of_model(&active.model, span.iter().map(|(_, f)| f));
                     }
                 }
+                check_promotion(&mut outcome, &settings.gate);
                 (span.len(), choice.span, record, outcome)
             })
             .await;

@@ -118,6 +118,13 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
     .await;
     let active = &next["training"]["off_policy"]["active"];
     assert_eq!(active["events"], 190, "{next}");
+    // Gate step 4 compared the two on those 190 decisions.
+    let reasons = next["gate"]["reasons"].as_array().unwrap();
+    let step_4 = reasons.last().and_then(Value::as_str).unwrap_or_default();
+    assert!(
+        step_4.contains("the published model's") && step_4.contains("190 logged decisions"),
+        "{reasons:?}"
+    );
     assert!(
         active["snips"].as_f64().unwrap() > 0.8,
         "{next} (published {before})"
