@@ -1,8 +1,8 @@
 //! `tactician reproduce --protocol online`: learning on the road. Simulated users of mixed
-//! kinds get one decision a round through the decision path's own `choose` (the deployment's
-//! strategy, `explore: true`), answer it by their rule and noise, and are retrained every 10
-//! events as the worker would (gate, then selection, publish on a pass), for 300 rounds per
-//! strategy. Reported: how often users agreed with what they were served, over all rounds and
+//! kinds get one decision a round through the decision path's own `choose` (a strategy with
+//! `explore: true`, or `greedy`: `explore: false` throughout), answer it by their rule and
+//! noise, and are retrained every 10 events as the worker would (gate, then selection,
+//! publish on a pass), for 300 rounds per strategy. Reported: how often users agreed with what they were served, over all rounds and
 //! the last 100, the final greedy accuracy on fresh designations, and the gate's verdicts.
 //!
 //! Users have no population model here: before a user's first publish, `explore: true` is the
@@ -96,6 +96,7 @@ fn follow(
     rounds: usize,
     settings: &SelectionSettings,
     decisions: &DecisionSettings,
+    explore: bool,
 ) -> UserRun {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let gate = GateSettings::default();
@@ -106,7 +107,7 @@ fn follow(
     for round in 0..rounds {
         let context = random_context(&mut rng);
         let greedy = model.as_ref().map(|m| m.decide(&context));
-        let (choice, _) = choose(decisions, &context, greedy, true, rng.random());
+        let (choice, _) = choose(decisions, &context, greedy, explore, rng.random());
         let reward = driver.answer(&context, choice.action, round, &mut rng);
         agreed.push(reward.value() > 0.0);
         events.push((
@@ -157,8 +158,14 @@ pub fn run(
     let rows = strategies
         .iter()
         .map(|&(name, epsilon)| {
-            let exploration = Exploration::new(name, epsilon)
-                .unwrap_or_else(|e| unreachable!("the protocol's strategies are valid: {e}"));
+            // `greedy` serves `explore: false` throughout: the model's arm, `lane_keep` before.
+            let explore = name != "greedy";
+            let exploration = if explore {
+                Exploration::new(name, epsilon)
+                    .unwrap_or_else(|e| unreachable!("the protocol's strategies are valid: {e}"))
+            } else {
+                Exploration::UNIFORM
+            };
             let decisions = DecisionSettings {
                 exploration,
                 envelope: Envelope::OFF,
@@ -171,6 +178,7 @@ pub fn run(
                     rounds,
                     settings,
                     &decisions,
+                    explore,
                 )
             });
             let consistent: Vec<&UserRun> = runs
@@ -285,8 +293,8 @@ mod tests {
             exploration: Exploration::new("epsilon", 0.2).unwrap(),
             envelope: Envelope::OFF,
         };
-        let once = follow(&users[1].1, 5, 60, &additive(), &decisions);
-        let again = follow(&users[1].1, 5, 60, &additive(), &decisions);
+        let once = follow(&users[1].1, 5, 60, &additive(), &decisions, true);
+        let again = follow(&users[1].1, 5, 60, &additive(), &decisions, true);
         assert_eq!(once.agreed, again.agreed);
         assert_eq!(once.accuracy.to_bits(), again.accuracy.to_bits());
         assert_eq!(once.passed, again.passed);
