@@ -2,11 +2,13 @@
 //! kinds get one decision a round through the decision path's own `choose` (a strategy with
 //! `explore: true`, or `greedy`: `explore: false` throughout), answer it by their rule and
 //! noise, and are retrained every 10 events as the worker would (gate, then selection,
-//! publish on a pass), for 300 rounds per strategy. Reported: how often users agreed with what they were served, over all rounds and
-//! the last 100, the final greedy accuracy on fresh designations, and the gate's verdicts.
+//! publish on a pass), for 300 rounds per strategy. Reported: how often users agreed with what
+//! they were served, over all rounds and the last 100, the final greedy accuracy on fresh
+//! designations, and the gate's verdicts.
 //!
-//! Users have no population model here: before a user's first publish, `explore: true` is the
-//! coin under every strategy.
+//! The users share a population model, trained every 50 rounds on the pooled events of those
+//! who pass gate steps 1–2, as the worker does: it serves a user until their own model is
+//! published, and is the prior of their personal models.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -18,9 +20,9 @@ use super::reproduce::derive;
 use crate::learn::Feedback;
 use crate::learn::consistency::consistency;
 use crate::learn::evaluation::test_accuracy;
-use crate::learn::gate::{GateSettings, Verdict, evaluate};
+use crate::learn::gate::{GateSettings, Verdict, evaluate, judge_candidate};
 use crate::learn::model::Model;
-use crate::learn::selection::{SelectionSettings, select};
+use crate::learn::selection::{Prior, SelectionSettings, select};
 use crate::serving::decide::{DecisionSettings, choose};
 use crate::serving::envelope::Envelope;
 use crate::serving::exploration::Exploration;
@@ -83,63 +85,150 @@ pub struct OnlineReport {
     pub strategies: Vec<StrategyRow>,
 }
 
+/// One user part-way: their events, published model and answers so far.
+#[derive(Clone)]
+struct UserState {
+    rng: ChaCha8Rng,
+    events: Vec<(String, Feedback)>,
+    model: Option<Model>,
+    passed: bool,
+    /// The last gate run passed steps 1–2: the user's events join the population's pool.
+    consistent: bool,
+    agreed: Vec<bool>,
+}
+
+impl UserState {
+    fn new(seed: u64) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            events: Vec::new(),
+            model: None,
+            passed: false,
+            consistent: false,
+            agreed: Vec::new(),
+        }
+    }
+}
+
+/// What serves the users and how they are trained.
+struct Loop<'a> {
+    settings: &'a SelectionSettings,
+    decisions: DecisionSettings,
+    explore: bool,
+}
+
+impl Loop<'_> {
+    /// `RETRAIN_EVERY` rounds of one user, served by their model or else the population's,
+    /// then the retrain, with the population as the prior.
+    fn block(
+        &self,
+        driver: &Driver,
+        seed: u64,
+        user: &UserState,
+        population: Option<&Prior>,
+    ) -> UserState {
+        let mut next = user.clone();
+        let gate = GateSettings::default();
+        for _ in 0..RETRAIN_EVERY {
+            let round = next.events.len();
+            let context = random_context(&mut next.rng);
+            let serving = next.model.as_ref().or(population.map(|p| &p.model));
+            let greedy = serving.map(|m| m.decide(&context));
+            let draw = next.rng.random();
+            let (choice, _) = choose(&self.decisions, &context, greedy, self.explore, draw);
+            let reward = driver.answer(&context, choice.action, round, &mut next.rng);
+            next.agreed.push(reward.value() > 0.0);
+            next.events.push((
+                format!("o-{round}"),
+                Feedback {
+                    context,
+                    action: choice.action,
+                    reward,
+                    propensity: Some(choice.propensity),
+                },
+            ));
+        }
+        let counts = consistency(next.events.iter().map(|(_, f)| f));
+        let outcome = evaluate(next.events.len() as u64, counts, &gate, || {
+            select(&next.events, self.settings, seed, population)
+        });
+        next.passed = outcome.verdict == Verdict::Passed;
+        next.consistent = outcome.consistent;
+        if let (true, Some(candidate)) = (next.passed, outcome.candidate) {
+            next.model = Some(candidate.model);
+        }
+        next
+    }
+
+    /// The population model on the pooled events of the users who passed steps 1–2, when at
+    /// least two did and it passes step 3, as the worker trains it.
+    fn population(&self, states: &[UserState], seed: u64, version: i64) -> Option<Prior> {
+        let pool: Vec<(String, Feedback)> = states
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.consistent)
+            .flat_map(|(u, s)| {
+                s.events
+                    .iter()
+                    .map(move |(id, f)| (format!("{u}-{id}"), *f))
+            })
+            .collect();
+        if states.iter().filter(|s| s.consistent).count() < 2 {
+            return None;
+        }
+        let (verdict, _, candidate) = judge_candidate(
+            select(&pool, self.settings, seed, None),
+            &GateSettings::default(),
+        );
+        (verdict == Verdict::Passed)
+            .then_some(candidate)
+            .flatten()
+            .map(|c| Prior {
+                model: c.model,
+                version,
+            })
+    }
+}
+
+/// Rounds between population retrains.
+const POPULATION_EVERY: usize = 50;
+
+/// Every user through `rounds` rounds; returns their final states and the last population.
+fn follow_all(
+    users: &[(&'static str, Driver)],
+    seed: u64,
+    rounds: usize,
+    run: &Loop<'_>,
+) -> (Vec<UserState>, Option<Prior>) {
+    let mut states: Vec<UserState> = (0..users.len())
+        .map(|i| UserState::new(derive(seed, i, 30)))
+        .collect();
+    let mut population: Option<Prior> = None;
+    let indices: Vec<usize> = (0..users.len()).collect();
+    for block in 0..rounds / RETRAIN_EVERY {
+        states = parallel_map(&indices, |&i| {
+            run.block(
+                &users[i].1,
+                derive(seed, i, 31),
+                &states[i],
+                population.as_ref(),
+            )
+        });
+        if ((block + 1) * RETRAIN_EVERY).is_multiple_of(POPULATION_EVERY) {
+            let version = population.as_ref().map_or(1, |p| p.version + 1);
+            if let Some(p) = run.population(&states, derive(seed, block, 32), version) {
+                population = Some(p);
+            }
+        }
+    }
+    (states, population)
+}
+
 /// What one user's run ends with.
 struct UserRun {
     agreed: Vec<bool>,
     accuracy: f64,
     passed: bool,
-}
-
-fn follow(
-    driver: &Driver,
-    seed: u64,
-    rounds: usize,
-    settings: &SelectionSettings,
-    decisions: &DecisionSettings,
-    explore: bool,
-) -> UserRun {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let gate = GateSettings::default();
-    let mut events: Vec<(String, Feedback)> = Vec::with_capacity(rounds);
-    let mut model: Option<Model> = None;
-    let mut passed = false;
-    let mut agreed = Vec::with_capacity(rounds);
-    for round in 0..rounds {
-        let context = random_context(&mut rng);
-        let greedy = model.as_ref().map(|m| m.decide(&context));
-        let (choice, _) = choose(decisions, &context, greedy, explore, rng.random());
-        let reward = driver.answer(&context, choice.action, round, &mut rng);
-        agreed.push(reward.value() > 0.0);
-        events.push((
-            format!("o-{round}"),
-            Feedback {
-                context,
-                action: choice.action,
-                reward,
-                propensity: Some(choice.propensity),
-            },
-        ));
-        if (round + 1) % RETRAIN_EVERY == 0 {
-            let counts = consistency(events.iter().map(|(_, f)| f));
-            let outcome = evaluate(events.len() as u64, counts, &gate, || {
-                select(&events, settings, seed, None)
-            });
-            passed = outcome.verdict == Verdict::Passed;
-            if let (true, Some(candidate)) = (passed, outcome.candidate) {
-                model = Some(candidate.model);
-            }
-        }
-    }
-    let tests = test_set(&driver.rule_at(rounds), 200, &mut rng);
-    let accuracy = model
-        .as_ref()
-        .and_then(|m| test_accuracy(m, &tests))
-        .unwrap_or(0.0);
-    UserRun {
-        agreed,
-        accuracy,
-        passed,
-    }
 }
 
 fn share(values: impl Iterator<Item = bool>) -> f64 {
@@ -170,17 +259,32 @@ pub fn run(
                 exploration,
                 envelope: Envelope::OFF,
             };
-            let indices: Vec<usize> = (0..users.len()).collect();
-            let runs = parallel_map(&indices, |&i| {
-                follow(
-                    &users[i].1,
-                    derive(seed, i, 30),
-                    rounds,
-                    settings,
-                    &decisions,
-                    explore,
-                )
-            });
+            let run = Loop {
+                settings,
+                decisions,
+                explore,
+            };
+            let (states, population) = follow_all(&users, seed, rounds, &run);
+            let runs: Vec<UserRun> = states
+                .iter()
+                .zip(&users)
+                .enumerate()
+                .map(|(i, (state, (_, driver)))| {
+                    let mut rng = ChaCha8Rng::seed_from_u64(derive(seed, i, 33));
+                    let tests = test_set(&driver.rule_at(rounds), 200, &mut rng);
+                    let serving = state
+                        .model
+                        .as_ref()
+                        .or(population.as_ref().map(|p| &p.model));
+                    UserRun {
+                        agreed: state.agreed.clone(),
+                        accuracy: serving
+                            .and_then(|m| test_accuracy(m, &tests))
+                            .unwrap_or(0.0),
+                        passed: state.passed,
+                    }
+                })
+                .collect();
             let consistent: Vec<&UserRun> = runs
                 .iter()
                 .zip(&users)
@@ -261,42 +365,4 @@ pub fn render(report: &OnlineReport) -> String {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::learn::hyperparams::Hyperparams;
-    use crate::learn::learner::LearnerName;
-
-    /// The additive learner alone: the protocol's loop at a cost a debug build can run.
-    fn additive() -> SelectionSettings {
-        SelectionSettings {
-            learners: vec![LearnerName::Additive],
-            ..crate::sim::fleet::defaults(Hyperparams::default().validate().unwrap())
-        }
-    }
-
-    #[test]
-    fn epsilon_is_agreed_with_more_than_the_coin() {
-        let report = run(3, 80, &additive(), &[("uniform", 1.0), ("epsilon", 0.1)]);
-        let [uniform, epsilon] = [&report.strategies[0], &report.strategies[1]];
-        assert!((uniform.agreement - 0.5).abs() < 0.06, "{uniform:?}");
-        assert!(epsilon.agreement > uniform.agreement + 0.1, "{epsilon:?}");
-        assert!(epsilon.final_accuracy > 0.7, "{epsilon:?}");
-    }
-
-    #[test]
-    fn a_user_run_repeats_bit_for_bit_and_users_are_of_every_kind() {
-        let users = users();
-        assert_eq!(users.len(), CONSISTENT + 2 * UNRELIABLE_EACH);
-        let kinds: std::collections::HashSet<_> = users.iter().map(|(k, _)| *k).collect();
-        assert_eq!(kinds.len(), 3);
-        let decisions = DecisionSettings {
-            exploration: Exploration::new("epsilon", 0.2).unwrap(),
-            envelope: Envelope::OFF,
-        };
-        let once = follow(&users[1].1, 5, 60, &additive(), &decisions, true);
-        let again = follow(&users[1].1, 5, 60, &additive(), &decisions, true);
-        assert_eq!(once.agreed, again.agreed);
-        assert_eq!(once.accuracy.to_bits(), again.accuracy.to_bits());
-        assert_eq!(once.passed, again.passed);
-    }
-}
+mod tests;
