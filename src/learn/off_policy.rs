@@ -63,15 +63,12 @@ fn logged(f: &Feedback, target: impl Fn(&Feedback) -> f64) -> Option<Logged> {
     })
 }
 
-/// The estimate for a deterministic policy deciding `decide(event)` on each event.
-pub fn of_decisions<'a>(
-    events: impl IntoIterator<Item = &'a Feedback>,
-    decide: impl Fn(&Feedback) -> Action,
-) -> Option<Estimate> {
+/// The estimate for a deterministic policy that chose `arm` for each logged event.
+pub fn of_arms<'a>(decided: impl IntoIterator<Item = (&'a Feedback, Action)>) -> Option<Estimate> {
     estimate(
-        events
+        decided
             .into_iter()
-            .filter_map(|f| logged(f, |f| f64::from(u8::from(decide(f) == f.action)))),
+            .filter_map(|(f, arm)| logged(f, |f| f64::from(u8::from(arm == f.action)))),
     )
 }
 
@@ -85,7 +82,7 @@ pub fn of_model<'a>(
     model: &Model,
     events: impl IntoIterator<Item = &'a Feedback>,
 ) -> Option<Estimate> {
-    of_decisions(events, |f| model.decide(&f.context))
+    of_arms(events.into_iter().map(|f| (f, model.decide(&f.context))))
 }
 
 /// The normal quantile of a two-sided 95 % interval.

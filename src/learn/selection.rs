@@ -193,15 +193,10 @@ pub fn select(
 /// A candidate's off-policy estimate from its held-out answers: the arm its fold's fit chose
 /// on each event is the implied action if it was right, the other one if not.
 fn cross_fitted(answers: &[HeldOut], events: &[(String, Feedback)]) -> Option<Estimate> {
-    off_policy::estimate(answers.iter().filter_map(|h| {
+    off_policy::of_arms(answers.iter().filter_map(|h| {
         let f = &events.get(h.event)?.1;
         let implied = f.implied_action();
-        let arm = if h.correct { implied } else { implied.other() };
-        Some(off_policy::Logged {
-            target: f64::from(u8::from(arm == f.action)),
-            propensity: f.propensity?,
-            agreed: f.reward == crate::domain::action::Reward::Agree,
-        })
+        Some((f, if h.correct { implied } else { implied.other() }))
     }))
 }
 

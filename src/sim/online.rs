@@ -163,6 +163,9 @@ impl Loop<'_> {
     /// The population model on the pooled events of the users who passed steps 1–2, when at
     /// least two did and it passes step 3, as the worker trains it.
     fn population(&self, states: &[UserState], seed: u64, version: i64) -> Option<Prior> {
+        if states.iter().filter(|s| s.consistent).count() < 2 {
+            return None;
+        }
         let pool: Vec<(String, Feedback)> = states
             .iter()
             .enumerate()
@@ -173,9 +176,6 @@ impl Loop<'_> {
                     .map(move |(id, f)| (format!("{u}-{id}"), *f))
             })
             .collect();
-        if states.iter().filter(|s| s.consistent).count() < 2 {
-            return None;
-        }
         let (verdict, _, candidate) = judge_candidate(
             select(&pool, self.settings, seed, None),
             &GateSettings::default(),

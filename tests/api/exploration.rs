@@ -273,7 +273,7 @@ async fn an_admin_switches_exploration_off_for_every_process_and_it_stays_off() 
     api_args.role = tactician::config::ProcessRole::Api;
     let other = start(api_args.clone(), app.db_path.clone()).await;
 
-    let (status, view) = call(&app, Method::GET, "/v1/exploration", &dashboard, None).await;
+    let (status, view) = app.get_with("/v1/exploration", &dashboard).await;
     assert_eq!(status, StatusCode::OK, "{view}");
     assert_eq!(
         view,
@@ -317,7 +317,7 @@ async fn an_admin_switches_exploration_off_for_every_process_and_it_stays_off() 
     other.stop().await;
     let other = start(api_args, app.db_path.clone()).await;
     assert_eq!(exploring_strategy(&other, &fleet).await, "greedy");
-    let (_, view) = call(&other, Method::GET, "/v1/exploration", &admin, None).await;
+    let (_, view) = other.get_with("/v1/exploration", &admin).await;
     assert_eq!(view["enabled"], false);
 
     let on = Some(json!({"enabled": true}));
