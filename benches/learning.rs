@@ -188,6 +188,7 @@ fn retrain_with_selection(c: &mut Criterion) {
         validation_fraction: 0.2,
         hyperparams: hp,
         population_prior: false,
+        ensemble_members: 0,
     };
     let mut g = c.benchmark_group("retrain_with_selection_180_events");
     g.sample_size(20);
@@ -218,6 +219,7 @@ fn model_scores(c: &mut Criterion) {
             validation_fraction: 0.2,
             hyperparams: hp,
             population_prior: false,
+            ensemble_members: 0,
         };
         let model = select(&session.feedback, &only, 3, None).unwrap().model;
         g.bench_function(learner.as_str(), |b| {

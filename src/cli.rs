@@ -168,6 +168,7 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Box<dyn std::error::Error>>
             let defaults = Experiment {
                 selection: SelectionSettings {
                     population_prior: false,
+                    ensemble_members: 0,
                     ..crate::sim::fleet::defaults(hyperparams)
                 },
                 ..experiment.clone()

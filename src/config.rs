@@ -290,6 +290,10 @@ impl ServeArgs {
             validation_fraction: self.validation_fraction,
             hyperparams,
             population_prior: self.population_prior == Switch::On,
+            // Checked with the decision settings at start; unchecked here, none are trained.
+            ensemble_members: self.decisions.settings().map_or(0, |d| {
+                d.exploration.ensemble_members()
+            }),
         };
         Ok(WorkerSettings {
             timing: RetrainTiming {

@@ -41,16 +41,24 @@ pub struct ExplorationView {
     pub enabled: bool,
     /// The strategy `explore: true` gets while enabled (`--exploration` of this process).
     pub strategy: Strategy,
-    /// ε of the `epsilon` strategy; null under another.
+    /// ε of the `epsilon` strategy, and of `thompson` for a model without an ensemble;
+    /// null under `uniform`.
     pub epsilon: Option<f64>,
+    /// Members of each model's ensemble under `thompson`; null under another.
+    pub ensemble_size: Option<u32>,
+    /// The least propensity `thompson` gives either arm; null under another.
+    pub min_propensity: Option<f64>,
 }
 
 fn view(state: &AppState, enabled: bool) -> ExplorationView {
     let exploration = state.decider.settings().exploration;
+    let thompson = exploration.strategy() == Strategy::Thompson;
     ExplorationView {
         enabled,
         strategy: exploration.strategy(),
-        epsilon: (exploration.strategy() == Strategy::Epsilon).then(|| exploration.epsilon()),
+        epsilon: (exploration.strategy() != Strategy::Uniform).then(|| exploration.epsilon()),
+        ensemble_size: thompson.then(|| exploration.ensemble_members()),
+        min_propensity: thompson.then(|| exploration.min_propensity()),
     }
 }
 

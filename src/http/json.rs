@@ -146,7 +146,7 @@ mod tests {
             0..3usize,
             proptest::option::of(any::<i64>()),
             (
-                0..3usize,
+                0..4usize,
                 any::<bool>(),
                 proptest::option::of(any::<bool>()),
             ),
@@ -166,7 +166,12 @@ mod tests {
                     }),
                     propensity,
                     explored,
-                    strategy: [Chosen::Greedy, Chosen::Uniform, Chosen::Epsilon][how.0],
+                    strategy: [
+                        Chosen::Greedy,
+                        Chosen::Uniform,
+                        Chosen::Epsilon,
+                        Chosen::Thompson,
+                    ][how.0],
                     constrained: how.1,
                     constraint: how.2.map(|gap| {
                         if gap {

@@ -15,7 +15,9 @@ use crate::learn::Demonstration;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::Verdict;
 use crate::learn::learner::LearnerName;
+use crate::learn::model::Model;
 use crate::learn::off_policy::OffPolicyReport;
+use crate::learn::trainer::TrainingReport;
 use crate::learn::selection::{CandidateScore, PriorRecord, SelectionMethod};
 use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::{CurvePoint, StopReason};
@@ -91,6 +93,9 @@ pub struct TrainingView {
     /// decisions with known propensities (each candidate's own is in `candidates`); null for
     /// models from before the estimates.
     pub off_policy: Option<OffPolicyReport>,
+    /// Bootstrap members published beside the model for Thompson sampling; 0 without an
+    /// ensemble.
+    pub ensemble_members: u32,
 }
 
 /// `GET /v1/users/{user_id}/model`.
@@ -204,8 +209,9 @@ pub(super) fn accuracy_of(v: Option<&VersionRow>, demos: &[Demonstration]) -> Ac
     }
 }
 
-fn training_view(report: &crate::learn::trainer::TrainingReport) -> TrainingView {
+fn training_view(report: &TrainingReport, model: &Model) -> TrainingView {
     TrainingView {
+        ensemble_members: model.members() as u32,
         learner: report.learner,
         selection: report.selection,
         candidates: report.candidates.clone(),
@@ -259,7 +265,7 @@ pub async fn user_model(
         gate: gate_view(row.gate.as_ref()),
         accuracy: accuracy_of(shown, &row.demonstrations),
         trained_at: shown.map(|v| v.trained_at),
-        training: shown.map(|v| training_view(&v.report)),
+        training: shown.map(|v| training_view(&v.report, &v.policy)),
     }))
 }
 
@@ -319,7 +325,7 @@ pub async fn versions(
             feedback_events: v.feedback_events,
             consistency_ratio: v.consistency_ratio,
             accuracy: accuracy_of(Some(v), &row.demonstrations),
-            training: training_view(&v.report),
+            training: training_view(&v.report, &v.policy),
         })
         .collect();
     let next_cursor = if more {
@@ -366,7 +372,7 @@ pub async fn population(State(state): State<AppState>) -> Result<Json<Population
         gate: gate_view(gate.as_ref()),
         accuracy: population_accuracy(shown),
         trained_at: shown.map(|v| v.trained_at),
-        training: shown.map(|v| training_view(&v.report)),
+        training: shown.map(|v| training_view(&v.report, &v.policy)),
         decisions: state.metrics.decisions_by_source(),
     }))
 }

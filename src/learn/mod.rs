@@ -15,6 +15,7 @@
 //! - [`evaluation`]: accuracies and the cross-user matrix of the paper's TABLE III.
 
 pub mod consistency;
+pub mod ensemble;
 pub mod evaluation;
 pub mod features;
 pub mod gate;
@@ -26,6 +27,7 @@ pub mod network;
 pub mod off_policy;
 #[cfg(test)]
 mod properties;
+pub mod seeds;
 pub mod selection;
 pub mod span;
 pub mod split;

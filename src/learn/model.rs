@@ -4,12 +4,15 @@
 //! written before there were other learners read back unchanged; every other learner's form
 //! names it (`{"learner":"additive","format":1,"weights":[…]}`), and a blend holds its
 //! personal model beside a frozen copy of the population model
-//! (`{"personal":{…},"prior":{"population_version":3,"weight":0.8,"population":{…}}}`).
+//! (`{"personal":{…},"prior":{"population_version":3,"weight":0.8,"population":{…}}}`), and
+//! a model with its Thompson-sampling ensemble holds the members' parameters beside it
+//! (`{"model":{…},"members":[[…],…]}`).
 
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use super::ensemble::{Ensemble, Votes};
 use super::features::Basis;
 use super::learner::LearnerName;
 use super::logistic::sigmoid;
@@ -31,6 +34,9 @@ pub enum Model {
     Logistic(Arc<LogisticModel>),
     /// A personal model with the population as its prior.
     Blend(Arc<Blend>),
+    /// A model with the bootstrap members Thompson sampling draws from; it decides and
+    /// scores as its model does.
+    Ensemble(Arc<Ensemble>),
 }
 
 /// Logistic regression weights on a [`Basis`].
@@ -91,6 +97,7 @@ impl Model {
             Self::Paper(_) => LearnerName::Paper,
             Self::Logistic(m) => LearnerName::of_basis(m.basis),
             Self::Blend(b) => b.personal.learner(),
+            Self::Ensemble(e) => e.model.learner(),
         }
     }
 
@@ -100,6 +107,32 @@ impl Model {
             Self::Paper(_) => Policy::PARAMS,
             Self::Logistic(m) => m.weights.len(),
             Self::Blend(b) => b.personal.parameters(),
+            Self::Ensemble(e) => e.model.parameters(),
+        }
+    }
+
+    /// The model without its ensemble: what decides greedily, and what a blend freezes as
+    /// its prior.
+    pub fn greedy(&self) -> &Model {
+        match self {
+            Self::Ensemble(e) => &e.model,
+            other => other,
+        }
+    }
+
+    /// How the ensemble's members vote in a normalised context; `None` without an ensemble.
+    pub fn votes_normalised(&self, x: &[f64; N_FEATURES]) -> Option<Votes> {
+        match self {
+            Self::Ensemble(e) => Some(e.votes_normalised(x)),
+            _ => None,
+        }
+    }
+
+    /// The ensemble's members, 0 without one.
+    pub fn members(&self) -> usize {
+        match self {
+            Self::Ensemble(e) => e.members(),
+            _ => 0,
         }
     }
 
@@ -145,6 +178,7 @@ impl Model {
                     },
                 )
             }
+            Self::Ensemble(e) => e.model.evaluate_normalised(x),
         }
     }
 
@@ -163,6 +197,7 @@ impl Model {
                 b.personal.preference_normalised(x),
                 b.population.preference_normalised(x),
             ),
+            Self::Ensemble(e) => e.model.preference_normalised(x),
         }
     }
 
@@ -183,6 +218,7 @@ impl Model {
                 }
             }
             Self::Blend(_) => self.evaluate_normalised(x).0,
+            Self::Ensemble(e) => e.model.decide_normalised(x),
         }
     }
 
@@ -219,6 +255,10 @@ enum Stored {
         personal: Box<Model>,
         prior: StoredPrior,
     },
+    Ensembled {
+        model: Box<Model>,
+        members: Vec<Vec<f32>>,
+    },
     Paper(Policy),
 }
 
@@ -247,6 +287,10 @@ impl From<Model> for Stored {
                     population: Box::new(b.population.clone()),
                 },
             },
+            Model::Ensemble(e) => Stored::Ensembled {
+                model: Box::new(e.model.clone()),
+                members: e.member_params().map(<[f32]>::to_vec).collect(),
+            },
         }
     }
 }
@@ -274,10 +318,9 @@ impl TryFrom<Stored> for Model {
                 )?)))
             }
             Stored::Blended { personal, prior } => {
-                if matches!(*personal, Model::Blend(_))
-                    || matches!(*prior.population, Model::Blend(_))
-                {
-                    return Err("a blend of blends is not a model".into());
+                let nested = |m: &Model| matches!(m, Model::Blend(_) | Model::Ensemble(_));
+                if nested(&personal) || nested(&prior.population) {
+                    return Err("a blend holds plain models only".into());
                 }
                 if !(prior.weight > 0.0 && prior.weight <= 1.0) {
                     return Err(format!(
@@ -292,96 +335,12 @@ impl TryFrom<Stored> for Model {
                     weight: prior.weight,
                 })))
             }
+            Stored::Ensembled { model, members } => Ok(Model::Ensemble(Arc::new(
+                Ensemble::from_params(*model, members)?,
+            ))),
         }
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
-
-    #[test]
-    fn a_paper_model_keeps_the_networks_serialised_form() {
-        let policy = Policy::init(&mut ChaCha8Rng::seed_from_u64(3));
-        let model = Model::Paper(policy);
-        let text = serde_json::to_string(&model).unwrap();
-        assert_eq!(text, serde_json::to_string(&policy).unwrap());
-        let back: Model = serde_json::from_str(&text).unwrap();
-        assert_eq!(back, model);
-    }
-
-    #[test]
-    fn a_logistic_model_round_trips_bit_for_bit_and_checks_its_form() {
-        let weights: Vec<f64> = (0..Basis::Grid.len())
-            .map(|i| i as f64 / 7.0 - 3.1)
-            .collect();
-        let model = Model::Logistic(Arc::new(
-            LogisticModel::new(Basis::Grid, weights.clone()).unwrap(),
-        ));
-        let text = serde_json::to_string(&model).unwrap();
-        assert!(text.starts_with(r#"{"learner":"grid","format":1,"weights":["#));
-        let back: Model = serde_json::from_str(&text).unwrap();
-        assert_eq!(back, model);
-        for bad in [
-            r#"{"learner":"grid","format":2,"weights":[]}"#,
-            r#"{"learner":"grid","format":1,"weights":[1.0]}"#,
-            r#"{"learner":"paper","format":1,"weights":[1.0]}"#,
-            r#"{"learner":"spline","format":1,"weights":[1.0]}"#,
-        ] {
-            assert!(serde_json::from_str::<Model>(bad).is_err(), "{bad}");
-        }
-    }
-
-    #[test]
-    fn a_logistic_decision_follows_the_sign_of_the_logit_and_a_tie_keeps_the_lane() {
-        let zero = Model::Logistic(Arc::new(
-            LogisticModel::new(Basis::Additive, vec![0.0; Basis::Additive.len()]).unwrap(),
-        ));
-        assert_eq!(zero.decide_normalised(&[0.2, 0.5, 0.5]), Action::LaneKeep);
-        let scores = zero.evaluate_normalised(&[0.2, 0.5, 0.5]).1;
-        assert_eq!((scores.lane_change, scores.lane_keep), (0.5, 0.5));
-        let change = Model::Logistic(Arc::new(
-            LogisticModel::new(Basis::Additive, vec![0.1; Basis::Additive.len()]).unwrap(),
-        ));
-        assert_eq!(
-            change.decide_normalised(&[0.2, 0.5, 0.5]),
-            Action::LaneChange
-        );
-        assert!(change.evaluate_normalised(&[0.2, 0.5, 0.5]).1.lane_change > 0.5);
-    }
-
-    #[test]
-    fn a_blend_mixes_preferences_by_its_weight_and_round_trips() {
-        let constant = |value: f64| {
-            Model::Logistic(Arc::new(
-                LogisticModel::new(Basis::Additive, vec![value; Basis::Additive.len()]).unwrap(),
-            ))
-        };
-        // Personal leans to lane_change (logit 3 × 0.2 = 0.6), population to lane_keep (−3).
-        let (personal, population) = (constant(0.2), constant(-1.0));
-        let x = [0.3, 0.6, 0.5];
-        let (p, q) = (
-            personal.preference_normalised(&x),
-            population.preference_normalised(&x),
-        );
-        for (weight, expected) in [(0.9, Action::LaneChange), (0.2, Action::LaneKeep)] {
-            let model = Model::Blend(Arc::new(Blend {
-                personal: personal.clone(),
-                population: population.clone(),
-                population_version: 4,
-                weight,
-            }));
-            let (action, scores) = model.evaluate_normalised(&x);
-            assert_eq!(action, expected);
-            assert!((scores.lane_change - (weight * p + (1.0 - weight) * q)).abs() < 1e-15);
-            assert_eq!(model.learner(), LearnerName::Additive);
-            let text = serde_json::to_string(&model).unwrap();
-            assert!(text.contains(r#""population_version":4"#), "{text}");
-            assert_eq!(serde_json::from_str::<Model>(&text).unwrap(), model);
-        }
-        let nested = r#"{"personal":{"personal":{"format":1,"params":[]},"prior":{}},"prior":{}}"#;
-        assert!(serde_json::from_str::<Model>(nested).is_err());
-    }
-}
+mod tests;

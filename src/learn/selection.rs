@@ -14,9 +14,13 @@ mod scoring;
 
 use serde::{Deserialize, Serialize};
 
+use std::sync::Arc;
+
 use super::Feedback;
+use super::ensemble::{Ensemble, bootstrap};
 use super::hyperparams::ValidHyperparams;
 use super::learner::{Fitted, Learner, LearnerName};
+use super::model::Model;
 use super::off_policy::{self, Estimate, OffPolicyReport};
 use super::split::{position, split_feedback};
 use super::trainer::TrainError;
@@ -63,6 +67,8 @@ pub struct SelectionSettings {
     pub hyperparams: ValidHyperparams,
     /// Blend the population model into personal models as a prior.
     pub population_prior: bool,
+    /// Bootstrap members trained beside the winner for Thompson sampling (0: none).
+    pub ensemble_members: u32,
 }
 
 impl SelectionSettings {
@@ -75,6 +81,7 @@ impl SelectionSettings {
             validation_fraction,
             hyperparams,
             population_prior: false,
+            ensemble_members: 0,
         }
     }
 }
@@ -175,6 +182,9 @@ pub fn select(
         accuracy = blended;
         fitted.report.prior = Some(record);
     }
+    if settings.ensemble_members > 0 {
+        fitted.model = with_members(fitted.model, learner, events, strength, settings, seed);
+    }
     for s in &mut scored {
         s.score.off_policy = cross_fitted(&s.held_out, events);
     }
@@ -198,6 +208,47 @@ fn cross_fitted(answers: &[HeldOut], events: &[(String, Feedback)]) -> Option<Es
         let implied = f.implied_action();
         Some((f, if h.correct { implied } else { implied.other() }))
     }))
+}
+
+/// The published model with its Thompson-sampling members: the winner's learner at its
+/// strength, refit on seeded bootstrap resamples of the events. A member whose fit fails is
+/// left out; with fewer than two the model goes out alone, and `explore: true` falls back
+/// to ε-greedy for it.
+fn with_members(
+    model: Model,
+    learner: &dyn Learner,
+    events: &[(String, Feedback)],
+    strength: Option<f64>,
+    settings: &SelectionSettings,
+    seed: u64,
+) -> Model {
+    let members: Vec<Model> = (0..settings.ensemble_members)
+        .filter_map(|i| {
+            let seed = member_seed(seed, i);
+            let resample: Vec<(String, Feedback)> = bootstrap(events.len(), seed)
+                .into_iter()
+                .map(|j| events[j].clone())
+                .collect();
+            fit_on(learner, &resample, strength, settings, seed)
+                .ok()
+                .map(|f| f.model)
+        })
+        .collect();
+    if members.len() < 2 {
+        return model;
+    }
+    match Ensemble::new(model.clone(), &members) {
+        Ok(ensemble) => Model::Ensemble(Arc::new(ensemble)),
+        Err(_) => model,
+    }
+}
+
+/// The seed of the `i`th member's resample and fit: distinct from the winner's and from
+/// each other's.
+fn member_seed(seed: u64, i: u32) -> u64 {
+    use super::seeds::{GOLDEN, scramble};
+    // The fold seeds are the seed plus multiples of GOLDEN; the xor keeps these apart.
+    scramble((seed ^ 0x7468_6f6d_7073_6f6e).wrapping_add((u64::from(i) + 1).wrapping_mul(GOLDEN)))
 }
 
 /// Fits a learner on all of `events`; one that holds out trains on the hash split's training

@@ -46,7 +46,12 @@ const SOURCES: [PolicySource; 3] = [
     PolicySource::Population,
     PolicySource::Default,
 ];
-const STRATEGIES: [Strategy; 3] = [Strategy::Greedy, Strategy::Uniform, Strategy::Epsilon];
+const STRATEGIES: [Strategy; 4] = [
+    Strategy::Greedy,
+    Strategy::Uniform,
+    Strategy::Epsilon,
+    Strategy::Thompson,
+];
 
 /// Decision counters by source, strategy, explored and constrained, resolved once.
 type DecisionCounters = [[[[ShardedCounter; 2]; 2]; STRATEGIES.len()]; SOURCES.len()];
@@ -226,6 +231,7 @@ impl Metrics {
                     greedy: 0,
                     uniform: 0,
                     epsilon: 0,
+                    thompson: 0,
                     explored: 0,
                     constrained: 0,
                     mean_propensity: None,
@@ -239,6 +245,7 @@ impl Metrics {
                                 Strategy::Greedy => &mut tally.greedy,
                                 Strategy::Uniform => &mut tally.uniform,
                                 Strategy::Epsilon => &mut tally.epsilon,
+                                Strategy::Thompson => &mut tally.thompson,
                             } += n;
                             tally.explored += n * explored as u64;
                             tally.constrained += n * constrained as u64;
@@ -288,6 +295,8 @@ pub struct DecisionTally {
     pub uniform: u64,
     /// Chosen by ε-greedy.
     pub epsilon: u64,
+    /// Chosen by Thompson sampling.
+    pub thompson: u64,
     /// Whose arm came from the strategy's draw.
     pub explored: u64,
     /// Forced to `lane_keep` by the safety envelope.

@@ -14,6 +14,7 @@ use crate::domain::context::Context;
 use crate::domain::ids::UserId;
 use crate::domain::policy_source::PolicySource;
 use crate::domain::timestamp::Timestamp;
+use crate::learn::ensemble::Votes;
 use crate::learn::network::Scores;
 use crate::store::models::ServedPolicy;
 use crate::store::{Store, StoreError};
@@ -53,7 +54,7 @@ pub struct Decision {
     pub propensity: f64,
     /// Whether the arm came from the strategy's random draw.
     pub explored: bool,
-    /// What chose the arm: `greedy`, `uniform` or `epsilon`.
+    /// What chose the arm: `greedy`, `uniform`, `epsilon` or `thompson`.
     pub strategy: Strategy,
     /// Whether the safety envelope forced `lane_keep`.
     pub constrained: bool,
@@ -73,17 +74,19 @@ pub struct DecisionSettings {
 }
 
 /// The arm for a context: the policy's (`greedy`; `None` without a model), or the
-/// exploration strategy's when the request asks to explore, and `lane_keep` for certain inside
-/// the envelope, whatever chose before.
+/// exploration strategy's when the request asks to explore (with the policy's ensemble
+/// `votes`, if it has one), and `lane_keep` for certain inside the envelope, whatever chose
+/// before.
 pub fn choose(
     settings: &DecisionSettings,
     context: &Context,
     greedy: Option<Action>,
+    votes: Option<Votes>,
     explore: bool,
     draw: u64,
 ) -> (Choice, Option<Constraint>) {
     let choice = if explore {
-        settings.exploration.choose(greedy, draw)
+        settings.exploration.choose(greedy, votes, draw)
     } else {
         Choice::greedy(greedy.unwrap_or(Action::LaneKeep))
     };
@@ -157,11 +160,9 @@ impl Nonces {
 }
 
 /// SplitMix64: turns the nonce counter into well-spread values.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+fn mix(z: u64) -> u64 {
+    use crate::learn::seeds::{GOLDEN, scramble};
+    scramble(z.wrapping_add(GOLDEN))
 }
 
 impl Decider {
@@ -235,12 +236,21 @@ impl Decider {
     ) -> Result<Decision, StoreError> {
         let served = self.policy_for(user).await?;
         let nonce = mix(self.nonces.take());
-        let evaluated = served.as_ref().map(|(_, p)| p.policy.evaluate(&context));
+        let x = context.normalised();
+        let evaluated = served
+            .as_ref()
+            .map(|(_, p)| p.policy.evaluate_normalised(&x));
         let scores: Option<Scores> = evaluated.map(|(_, s)| s);
         let greedy = evaluated.map(|(a, _)| a);
-        // The draw is the nonce mixed once more: the id carries the nonce, not the draw.
         let explore = explore && self.exploration_enabled();
-        let (choice, constraint) = choose(&self.settings, &context, greedy, explore, mix(nonce));
+        // Only a draw that will use them pays for the members' votes.
+        let votes = match (&served, self.settings.exploration.strategy()) {
+            (Some((_, p)), Strategy::Thompson) if explore => p.policy.votes_normalised(&x),
+            _ => None,
+        };
+        // The draw is the nonce mixed once more: the id carries the nonce, not the draw.
+        let (choice, constraint) =
+            choose(&self.settings, &context, greedy, votes, explore, mix(nonce));
         let (source, model_version) = match &served {
             Some((source, p)) => (*source, Some(p.version)),
             None => (PolicySource::Default, None),

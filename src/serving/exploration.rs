@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::domain::action::Action;
+use crate::learn::ensemble::{MAX_MEMBERS, Votes};
 
 /// What chose a decision's arm, as the API's `strategy` says.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -19,6 +20,9 @@ pub enum Strategy {
     Uniform,
     /// The policy's arm, except with probability ε a fair coin's.
     Epsilon,
+    /// The arm of one member of the model's bootstrap ensemble, drawn at random, mixed with
+    /// the coin so that no arm falls below the minimum propensity.
+    Thompson,
 }
 
 impl Strategy {
@@ -28,6 +32,7 @@ impl Strategy {
             Self::Greedy => "greedy",
             Self::Uniform => "uniform",
             Self::Epsilon => "epsilon",
+            Self::Thompson => "thompson",
         }
     }
 
@@ -37,6 +42,7 @@ impl Strategy {
             0 => Some(Self::Greedy),
             1 => Some(Self::Uniform),
             2 => Some(Self::Epsilon),
+            3 => Some(Self::Thompson),
             _ => None,
         }
     }
@@ -47,15 +53,19 @@ impl Strategy {
             Self::Greedy => 0,
             Self::Uniform => 1,
             Self::Epsilon => 2,
+            Self::Thompson => 3,
         }
     }
 }
 
-/// The deployment's exploration: `--exploration` and `--epsilon`, checked at start.
+/// The deployment's exploration: `--exploration`, `--epsilon`, `--ensemble-size` and
+/// `--min-propensity`, checked at start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Exploration {
     strategy: Strategy,
     epsilon: f64,
+    ensemble_size: u32,
+    min_propensity: f64,
 }
 
 /// How a decision's arm was chosen.
@@ -88,16 +98,26 @@ impl Exploration {
     pub const UNIFORM: Self = Self {
         strategy: Strategy::Uniform,
         epsilon: 1.0,
+        ensemble_size: 0,
+        min_propensity: 0.5,
     };
 
-    /// `--exploration NAME --epsilon E`: `uniform` or `epsilon`, with ε in (0, 1].
-    pub fn new(name: &str, epsilon: f64) -> Result<Self, String> {
+    /// `--exploration NAME`: `thompson`, `epsilon` or `uniform`, with ε in (0, 1] (also the
+    /// fallback of `thompson` for a model without an ensemble), 2 to 64 members, and a
+    /// minimum propensity in (0, 0.5).
+    pub fn new(
+        name: &str,
+        epsilon: f64,
+        ensemble_size: u32,
+        min_propensity: f64,
+    ) -> Result<Self, String> {
         let strategy = match name {
+            "thompson" => Strategy::Thompson,
             "uniform" => Strategy::Uniform,
             "epsilon" => Strategy::Epsilon,
             _ => {
                 return Err(format!(
-                    "unknown exploration {name:?} (expected epsilon or uniform)"
+                    "unknown exploration {name:?} (expected thompson, epsilon or uniform)"
                 ));
             }
         };
@@ -106,7 +126,36 @@ impl Exploration {
                 "--epsilon must be above 0 and at most 1, got {epsilon}"
             ));
         }
-        Ok(Self { strategy, epsilon })
+        if !(2..=MAX_MEMBERS as u32).contains(&ensemble_size) {
+            return Err(format!(
+                "--ensemble-size must be 2 to {MAX_MEMBERS}, got {ensemble_size}"
+            ));
+        }
+        if !(min_propensity > 0.0 && min_propensity < 0.5) {
+            return Err(format!(
+                "--min-propensity must be above 0 and below 0.5, got {min_propensity}"
+            ));
+        }
+        Ok(Self {
+            strategy,
+            epsilon,
+            ensemble_size,
+            min_propensity,
+        })
+    }
+
+    /// The least propensity `thompson` gives either arm.
+    pub fn min_propensity(&self) -> f64 {
+        self.min_propensity
+    }
+
+    /// Members the worker trains beside each model: the ensemble size under `thompson`, 0
+    /// (none) otherwise.
+    pub fn ensemble_members(&self) -> u32 {
+        match self.strategy {
+            Strategy::Thompson => self.ensemble_size,
+            _ => 0,
+        }
     }
 
     /// The strategy `explore: true` asks for.
@@ -120,15 +169,21 @@ impl Exploration {
     }
 
     /// The arm for a decision that asked to explore, from the policy's own arm (`None`
-    /// without a model: then the coin) and the decision's random `draw`.
-    pub fn choose(&self, greedy: Option<Action>, draw: u64) -> Choice {
+    /// without a model: then the coin), its ensemble's votes (`None` without one: then
+    /// `thompson` falls back to `epsilon`) and the decision's random `draw`.
+    pub fn choose(&self, greedy: Option<Action>, votes: Option<Votes>, draw: u64) -> Choice {
         let coin = if draw & 1 == 0 {
             Action::LaneChange
         } else {
             Action::LaneKeep
         };
-        let greedy = match (self.strategy, greedy) {
-            (Strategy::Epsilon, Some(greedy)) => greedy,
+        // The top 53 bits as a uniform number in [0, 1); the coin is the lowest bit.
+        let u = (draw >> 11) as f64 / (1u64 << 53) as f64;
+        let greedy = match (self.strategy, greedy, votes) {
+            (Strategy::Thompson, Some(greedy), Some(votes)) if votes.members > 0 => {
+                return self.thompson(greedy, votes, u);
+            }
+            (Strategy::Epsilon | Strategy::Thompson, Some(greedy), _) => greedy,
             _ => {
                 return Choice {
                     action: coin,
@@ -138,8 +193,6 @@ impl Exploration {
                 };
             }
         };
-        // The top 53 bits as a uniform number in [0, 1); the coin is the lowest bit.
-        let u = (draw >> 11) as f64 / (1u64 << 53) as f64;
         let explored = u < self.epsilon;
         let action = if explored { coin } else { greedy };
         let half = self.epsilon / 2.0;
@@ -150,88 +203,37 @@ impl Exploration {
             strategy: Strategy::Epsilon,
         }
     }
+
+    /// Thompson sampling from the members' votes and a uniform number `u` in [0, 1): a
+    /// member drawn at random picks `lane_change` with probability q, its share of the votes;
+    /// mixed with the coin by the least weight λ that lifts the rarer arm to the minimum
+    /// propensity, `lane_change` has probability (1 − λ)·q + λ/2, which is the propensity.
+    /// It counts as explored when the arm is not the model's own.
+    fn thompson(&self, greedy: Action, votes: Votes, u: f64) -> Choice {
+        let q = votes.share(Action::LaneChange);
+        let rarer = q.min(1.0 - q);
+        let mix = if rarer >= self.min_propensity {
+            0.0
+        } else {
+            (self.min_propensity - rarer) / (0.5 - rarer)
+        };
+        let change = (1.0 - mix) * q + mix / 2.0;
+        let action = if u < change {
+            Action::LaneChange
+        } else {
+            Action::LaneKeep
+        };
+        Choice {
+            action,
+            propensity: match action {
+                Action::LaneChange => change,
+                Action::LaneKeep => 1.0 - change,
+            },
+            explored: action != greedy,
+            strategy: Strategy::Thompson,
+        }
+    }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn draws(n: u64) -> impl Iterator<Item = u64> {
-        // SplitMix64 of a counter: well spread, as a decision's mixed nonce is.
-        (0..n).map(|i| {
-            let mut z = i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        })
-    }
-
-    #[test]
-    fn epsilon_takes_the_other_arm_at_half_epsilon_and_says_so_in_its_propensity() {
-        let e = Exploration::new("epsilon", 0.2).unwrap();
-        let n = 200_000;
-        let mut other = 0;
-        let mut explored = 0;
-        for draw in draws(n) {
-            let c = e.choose(Some(Action::LaneKeep), draw);
-            assert_eq!(c.strategy, Strategy::Epsilon);
-            if c.action == Action::LaneChange {
-                other += 1;
-                assert_eq!(c.propensity, 0.1);
-                assert!(c.explored);
-            } else {
-                assert_eq!(c.propensity, 0.9);
-            }
-            explored += u64::from(c.explored);
-        }
-        let other = other as f64 / n as f64;
-        let explored = explored as f64 / n as f64;
-        assert!((other - 0.1).abs() < 0.005, "{other}");
-        assert!((explored - 0.2).abs() < 0.005, "{explored}");
-    }
-
-    #[test]
-    fn without_a_model_or_under_uniform_the_coin_decides() {
-        for e in [
-            Exploration::UNIFORM,
-            Exploration::new("epsilon", 0.1).unwrap(),
-        ] {
-            let mut changes = 0;
-            for draw in draws(10_000) {
-                let greedy = (e.strategy() == Strategy::Uniform).then_some(Action::LaneKeep);
-                let c = e.choose(greedy, draw);
-                assert_eq!(
-                    (c.strategy, c.propensity, c.explored),
-                    (Strategy::Uniform, 0.5, true)
-                );
-                changes += u32::from(c.action == Action::LaneChange);
-            }
-            assert!((4_800..5_200).contains(&changes), "{changes}");
-        }
-    }
-
-    #[test]
-    fn settings_are_checked() {
-        assert!(
-            Exploration::new("thomson", 0.1)
-                .unwrap_err()
-                .contains("unknown")
-        );
-        assert!(
-            Exploration::new("epsilon", 0.0)
-                .unwrap_err()
-                .contains("--epsilon")
-        );
-        assert!(Exploration::new("epsilon", 1.5).is_err());
-        assert!(Exploration::new("epsilon", f64::NAN).is_err());
-        assert!(Exploration::new("epsilon", 1.0).is_ok());
-    }
-
-    #[test]
-    fn codes_round_trip() {
-        for s in [Strategy::Greedy, Strategy::Uniform, Strategy::Epsilon] {
-            assert_eq!(Strategy::from_code(s.code()), Some(s));
-        }
-        assert_eq!(Strategy::from_code(7), None);
-    }
-}
+mod tests;

@@ -45,6 +45,7 @@ pub fn configurations(hyperparams: ValidHyperparams) -> Vec<(&'static str, Selec
         validation_fraction: 0.2,
         hyperparams,
         population_prior: false,
+        ensemble_members: 0,
     };
     vec![
         ("paper", SelectionSettings::paper(hyperparams, 0.2)),
@@ -63,6 +64,7 @@ pub fn defaults(hyperparams: ValidHyperparams) -> SelectionSettings {
         validation_fraction: 0.2,
         hyperparams,
         population_prior: true,
+        ensemble_members: 0,
     }
 }
 

@@ -31,6 +31,9 @@ use crate::serving::exploration::Exploration;
 pub const ROUNDS: usize = 300;
 /// The last rounds reported apart, once the models have settled.
 const LAST: usize = 100;
+/// The service's default `--ensemble-size` and `--min-propensity`.
+const ENSEMBLE_SIZE: u32 = 8;
+const MIN_PROPENSITY: f64 = 0.05;
 /// Events between retrains.
 const RETRAIN_EVERY: usize = 10;
 /// Consistent users (spread over the fleet's rule families), and unreliable ones of each kind.
@@ -133,9 +136,18 @@ impl Loop<'_> {
             let round = next.events.len();
             let context = random_context(&mut next.rng);
             let serving = next.model.as_ref().or(population.map(|p| &p.model));
-            let greedy = serving.map(|m| m.decide(&context));
+            let x = context.normalised();
+            let greedy = serving.map(|m| m.decide_normalised(&x));
+            let votes = serving.and_then(|m| m.votes_normalised(&x));
             let draw = next.rng.random();
-            let (choice, _) = choose(&self.decisions, &context, greedy, self.explore, draw);
+            let (choice, _) = choose(
+                &self.decisions,
+                &context,
+                greedy,
+                votes,
+                self.explore,
+                draw,
+            );
             let reward = driver.answer(&context, choice.action, round, &mut next.rng);
             next.agreed.push(reward.value() > 0.0);
             next.events.push((
@@ -250,7 +262,7 @@ pub fn run(
             // `greedy` serves `explore: false` throughout: the model's arm, `lane_keep` before.
             let explore = name != "greedy";
             let exploration = if explore {
-                Exploration::new(name, epsilon)
+                Exploration::new(name, epsilon, ENSEMBLE_SIZE, MIN_PROPENSITY)
                     .unwrap_or_else(|e| unreachable!("the protocol's strategies are valid: {e}"))
             } else {
                 Exploration::UNIFORM
@@ -259,8 +271,12 @@ pub fn run(
                 exploration,
                 envelope: Envelope::OFF,
             };
+            let settings = SelectionSettings {
+                ensemble_members: exploration.ensemble_members(),
+                ..settings.clone()
+            };
             let run = Loop {
-                settings,
+                settings: &settings,
                 decisions,
                 explore,
             };

@@ -121,12 +121,10 @@ struct Outcome {
 
 /// SplitMix64 of the seed, subject and purpose: independent streams for every run.
 pub(crate) fn derive(seed: u64, subject: usize, purpose: u64) -> u64 {
-    let mut z = seed
-        .wrapping_add((subject as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
-        .wrapping_add(purpose.wrapping_mul(0xD1B5_4A32_D192_ED03));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    crate::learn::seeds::scramble(
+        seed.wrapping_add((subject as u64).wrapping_mul(crate::learn::seeds::GOLDEN))
+            .wrapping_add(purpose.wrapping_mul(0xD1B5_4A32_D192_ED03)),
+    )
 }
 
 fn run_subject(exp: &Experiment, seed: u64, index: usize) -> Outcome {

@@ -57,7 +57,7 @@ pub(super) fn choose(
     events: &[(String, Feedback)],
     prior: &Prior,
 ) -> Option<(PriorRecord, f64)> {
-    if held_out.is_empty() || matches!(prior.model, Model::Blend(_)) {
+    if held_out.is_empty() || matches!(prior.model.greedy(), Model::Blend(_)) {
         return None;
     }
     let population: Vec<f64> = held_out
@@ -114,7 +114,7 @@ pub(super) fn apply(personal: Model, record: &PriorRecord, prior: &Prior) -> Mod
     }
     Model::Blend(Arc::new(Blend {
         personal,
-        population: prior.model.clone(),
+        population: prior.model.greedy().clone(),
         population_version: prior.version,
         weight: record.weight,
     }))

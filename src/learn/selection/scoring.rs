@@ -89,10 +89,8 @@ fn validation_sides(events: &[(String, Feedback)], fraction: f64) -> Vec<bool> {
 
 /// SplitMix64 of the seed and fold: an independent seed for every fold's fit.
 fn fold_seed(seed: u64, fold: usize) -> u64 {
-    let mut z = seed.wrapping_add((fold as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    use crate::learn::seeds::{GOLDEN, scramble};
+    scramble(seed.wrapping_add((fold as u64 + 1).wrapping_mul(GOLDEN)))
 }
 
 /// One fold: its held-out events (with their index in the user's events), the events it

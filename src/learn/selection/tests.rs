@@ -79,6 +79,7 @@ fn settings() -> SelectionSettings {
         validation_fraction: 0.2,
         hyperparams: Hyperparams::default().validate().unwrap(),
         population_prior: true,
+        ensemble_members: 0,
     }
 }
 
@@ -334,6 +335,7 @@ fn a_prior_is_frozen_into_the_model_and_switched_off_by_the_setting() {
     };
     let off = SelectionSettings {
         population_prior: false,
+        ensemble_members: 0,
         ..settings()
     };
     let unblended = select(&events, &off, 2, Some(&prior)).unwrap();
@@ -371,4 +373,39 @@ fn the_race_bound_is_the_wilson_upper_bound_at_two_standard_errors() {
     assert_eq!(wilson_upper(0, 0), 1.0);
     // More answers at the same accuracy, a tighter bound.
     assert!(wilson_upper(116, 144) < upper);
+}
+
+#[test]
+fn members_are_bootstrap_refits_of_the_winner_beside_the_same_published_model() {
+    let rule = |[front, rear, _]: [f64; 3]| rear > 35.0 && front < 60.0;
+    for (seed, n) in [(40, 180), (41, 24)] {
+        let events = answered(n, seed, rule);
+        let alone = select(&events, &settings(), seed, None).unwrap();
+        let with = SelectionSettings {
+            ensemble_members: 8,
+            ..settings()
+        };
+        let fitted = select(&events, &with, seed, None).unwrap();
+        assert_eq!(fitted.model.members(), 8, "{n} events");
+        // The greedy model and its figures are the ones selection publishes without members.
+        assert_eq!(fitted.model.greedy(), &alone.model);
+        assert_eq!(fitted.report, alone.report);
+        assert_eq!(select(&events, &with, seed, None).unwrap(), fitted);
+        // Members are of the winner's learner, and differ from each other.
+        let Model::Ensemble(e) = &fitted.model else {
+            panic!("no ensemble")
+        };
+        let params: Vec<&[f32]> = e.member_params().collect();
+        assert_eq!(params[0].len(), alone.model.parameters());
+        assert!(params.windows(2).any(|w| w[0] != w[1]));
+        // The fewer the events, the more the members disagree somewhere.
+        let split = (0..2_000)
+            .map(|i| {
+                let x = [(i % 40) as f64 / 40.0, (i / 40) as f64 / 50.0, 0.5];
+                fitted.model.votes_normalised(&x).unwrap().lane_change
+            })
+            .filter(|v| *v != 0 && *v != 8)
+            .count();
+        assert!(split > 0, "{n} events: members never disagree");
+    }
 }

@@ -61,6 +61,7 @@ fn threads_never_take_the_same_value() {
 fn no_decision_crosses_the_envelope_and_without_it_the_same_cases_would() {
     use rand::{RngExt, SeedableRng};
 
+    use crate::learn::ensemble::Ensemble;
     use crate::learn::model::Model;
     use crate::learn::network::Policy;
 
@@ -68,16 +69,26 @@ fn no_decision_crosses_the_envelope_and_without_it_the_same_cases_would() {
     let limits = Envelope::new(25.0, 1.5).unwrap();
     let strategies = [
         Exploration::UNIFORM,
-        Exploration::new("epsilon", 0.1).unwrap(),
-        Exploration::new("epsilon", 1.0).unwrap(),
+        Exploration::new("epsilon", 0.1, 8, 0.05).unwrap(),
+        Exploration::new("epsilon", 1.0, 8, 0.05).unwrap(),
+        Exploration::new("thompson", 0.1, 8, 0.05).unwrap(),
     ];
+    let mut network = || {
+        let weights: Vec<f64> = (0..Policy::PARAMS)
+            .map(|_| rng.random_range(-3.0..3.0))
+            .collect();
+        Model::Paper(Policy::from_slice(&weights).unwrap())
+    };
     let policies: Vec<Option<Model>> = (0..200)
         .map(|i| {
             (i % 10 != 0).then(|| {
-                let weights: Vec<f64> = (0..Policy::PARAMS)
-                    .map(|_| rng.random_range(-3.0..3.0))
-                    .collect();
-                Model::Paper(Policy::from_slice(&weights).unwrap())
+                let model = network();
+                if i % 2 == 0 {
+                    return model;
+                }
+                // Half the models carry an ensemble of other random networks.
+                let members: Vec<Model> = (0..8).map(|_| network()).collect();
+                Model::Ensemble(std::sync::Arc::new(Ensemble::new(model, &members).unwrap()))
             })
         })
         .collect();
@@ -96,6 +107,9 @@ fn no_decision_crosses_the_envelope_and_without_it_the_same_cases_would() {
         .unwrap();
         let policy = &policies[rng.random_range(0..policies.len())];
         let greedy = policy.as_ref().map(|m| m.evaluate(&context).0);
+        let votes = policy
+            .as_ref()
+            .and_then(|m| m.votes_normalised(&context.normalised()));
         let exploration = strategies[rng.random_range(0..strategies.len())];
         let explore = rng.random_bool(0.5);
         let draw: u64 = rng.random();
@@ -103,7 +117,7 @@ fn no_decision_crosses_the_envelope_and_without_it_the_same_cases_would() {
             exploration,
             envelope: limits,
         };
-        let (choice, constraint) = choose(&on, &context, greedy, explore, draw);
+        let (choice, constraint) = choose(&on, &context, greedy, votes, explore, draw);
         let Some(limit) = limits.check(&context) else {
             assert_eq!(constraint, None);
             continue;
@@ -120,7 +134,7 @@ fn no_decision_crosses_the_envelope_and_without_it_the_same_cases_would() {
             exploration,
             envelope: Envelope::OFF,
         };
-        let (unconstrained, none) = choose(&off, &context, greedy, explore, draw);
+        let (unconstrained, none) = choose(&off, &context, greedy, votes, explore, draw);
         assert_eq!(none, None);
         would_change += u32::from(unconstrained.action == Action::LaneChange);
     }

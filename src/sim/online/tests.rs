@@ -29,7 +29,7 @@ fn a_user_run_repeats_bit_for_bit_and_users_are_of_every_kind() {
     let run = Loop {
         settings: &settings,
         decisions: DecisionSettings {
-            exploration: Exploration::new("epsilon", 0.2).unwrap(),
+            exploration: Exploration::new("epsilon", 0.2, 8, 0.05).unwrap(),
             envelope: Envelope::OFF,
         },
         explore: true,
