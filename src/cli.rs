@@ -204,7 +204,12 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Box<dyn std::error::Error>>
         }
         Protocol::Online => {
             let settings = crate::sim::fleet::defaults(hyperparams);
-            let strategies = [("uniform", 1.0), ("epsilon", 0.1), ("greedy", 0.0)];
+            let strategies = [
+                ("thompson", 0.1),
+                ("uniform", 1.0),
+                ("epsilon", 0.1),
+                ("greedy", 0.0),
+            ];
             let report = crate::sim::online::run(
                 args.seed_base,
                 crate::sim::online::ROUNDS,

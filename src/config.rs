@@ -71,6 +71,10 @@ pub struct ServeArgs {
     /// published model's estimate from being published; `off` skips the step.
     #[arg(long, env = "TACTICIAN_PROMOTION_CHECK", value_enum, default_value_t = PromotionCheck::Snips)]
     pub promotion_check: PromotionCheck,
+    /// Gate step 2's answer-bias check: `on` gates a user whose answers do not follow the
+    /// action on randomized decisions (`docs/gate.md`); `off` skips it (the paper's gate).
+    #[arg(long, env = "TACTICIAN_ANSWER_BIAS_CHECK", value_enum, default_value_t = Switch::On)]
+    pub answer_bias_check: Switch,
 
     /// Candidate learners: a comma list of `paper`, `additive`, `grid`, or `all`.
     #[arg(long, env = "TACTICIAN_LEARNERS", default_value = "all", value_parser = learner_list)]
@@ -232,6 +236,7 @@ impl ServeArgs {
             min_consistency: self.min_consistency,
             min_validation_accuracy: self.min_validation_accuracy,
             promotion_check: self.promotion_check == PromotionCheck::Snips,
+            answer_bias_check: self.answer_bias_check == Switch::On,
         }
     }
 
@@ -290,10 +295,7 @@ impl ServeArgs {
             validation_fraction: self.validation_fraction,
             hyperparams,
             population_prior: self.population_prior == Switch::On,
-            // Checked with the decision settings at start; unchecked here, none are trained.
-            ensemble_members: self.decisions.settings().map_or(0, |d| {
-                d.exploration.ensemble_members()
-            }),
+            ensemble_members: self.decisions.ensemble_members(),
         };
         Ok(WorkerSettings {
             timing: RetrainTiming {

@@ -48,4 +48,11 @@ impl DecisionArgs {
             envelope: Envelope::new(self.min_rear_gap_m, self.min_rear_time_gap_s)?,
         })
     }
+
+    /// Members the worker trains beside each model: 0 unless `thompson` (the settings are
+    /// checked at start, so unchecked ones train none).
+    pub fn ensemble_members(&self) -> u32 {
+        self.settings()
+            .map_or(0, |d| d.exploration.ensemble_members())
+    }
 }

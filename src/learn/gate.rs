@@ -5,6 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::answer_bias::AnswerCheck;
 use super::consistency::Consistency;
 use super::learner::{Fitted, LearnerName};
 use super::selection::SelectionMethod;
@@ -25,6 +26,10 @@ pub struct GateSettings {
     /// the published model's estimate is not published (on, `snips`; off for the paper).
     #[serde(default)]
     pub promotion_check: bool,
+    /// Step 2's answer-bias check: the answers must be seen to follow the action on
+    /// randomized decisions (on; off for the paper).
+    #[serde(default)]
+    pub answer_bias_check: bool,
 }
 
 impl Default for GateSettings {
@@ -35,6 +40,7 @@ impl Default for GateSettings {
             min_consistency: 0.6,
             min_validation_accuracy: 0.7,
             promotion_check: true,
+            answer_bias_check: true,
         }
     }
 }
@@ -107,6 +113,7 @@ pub struct GateOutcome {
 pub fn evaluate(
     feedback_events: u64,
     consistency: Consistency,
+    answers: AnswerCheck,
     settings: &GateSettings,
     train: impl FnOnce() -> Result<Fitted, TrainError>,
 ) -> GateOutcome {
@@ -136,6 +143,13 @@ pub fn evaluate(
     ));
     if !consistent {
         return stop(Verdict::Gated, reasons);
+    }
+    if settings.answer_bias_check {
+        let (trusted, reason) = answers.judge();
+        reasons.push(reason);
+        if !trusted {
+            return stop(Verdict::Gated, reasons);
+        }
     }
 
     let (verdict, reason, candidate) = judge_candidate(train(), settings);
@@ -189,176 +203,4 @@ pub fn judge_candidate(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::learn::model::Model;
-    use crate::learn::network::Policy;
-    use crate::learn::trainer::{StopReason, TrainingReport};
-    use std::cell::Cell;
-
-    fn candidate(validation_accuracy: f64) -> Result<Fitted, TrainError> {
-        Ok(Fitted {
-            model: Model::Paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
-            report: TrainingReport {
-                steps: 1000,
-                stop_reason: StopReason::Converged,
-                curve: Vec::new(),
-                train_accuracy: validation_accuracy,
-                validation_accuracy,
-                objective: 1.0,
-                learner: LearnerName::Paper,
-                selection: SelectionMethod::Split,
-                candidates: Vec::new(),
-                prior: None,
-                span: None,
-                off_policy: None,
-            },
-        })
-    }
-
-    fn counts(pairs: u64, consistent_pairs: u64) -> Consistency {
-        Consistency {
-            pairs,
-            consistent_pairs,
-        }
-    }
-
-    #[test]
-    fn too_few_events_or_pairs_is_collecting_and_trains_nothing() {
-        let trained = Cell::new(false);
-        let s = GateSettings::default();
-        let o = evaluate(19, counts(50, 50), &s, || {
-            trained.set(true);
-            candidate(1.0)
-        });
-        assert_eq!(o.verdict, Verdict::Collecting);
-        let o2 = evaluate(100, counts(9, 9), &s, || {
-            trained.set(true);
-            candidate(1.0)
-        });
-        assert_eq!(o2.verdict, Verdict::Collecting);
-        assert!(!trained.get());
-        assert_eq!(o.reasons.len(), 1);
-    }
-
-    #[test]
-    fn inconsistent_feedback_is_gated_before_any_training() {
-        let trained = Cell::new(false);
-        let o = evaluate(180, counts(90, 40), &GateSettings::default(), || {
-            trained.set(true);
-            candidate(1.0)
-        });
-        assert_eq!(o.verdict, Verdict::Gated);
-        assert!(!trained.get(), "the trainer ran for a gated user");
-        assert!(o.candidate.is_none());
-        assert!(
-            o.reasons[1].contains("0.444 < min_consistency 0.6"),
-            "{:?}",
-            o.reasons
-        );
-    }
-
-    #[test]
-    fn a_candidate_below_the_validation_floor_is_gated_but_kept_for_the_record() {
-        let o = evaluate(180, counts(90, 80), &GateSettings::default(), || {
-            candidate(0.69)
-        });
-        assert_eq!(o.verdict, Verdict::Gated);
-        assert!(o.candidate.is_some());
-        assert_eq!(o.reasons.len(), 3);
-        let o = evaluate(180, counts(90, 80), &GateSettings::default(), || {
-            candidate(0.7)
-        });
-        assert_eq!(o.verdict, Verdict::Passed);
-    }
-
-    #[test]
-    fn a_training_error_is_a_gated_verdict_with_its_reason() {
-        let o = evaluate(180, counts(90, 80), &GateSettings::default(), || {
-            Err(TrainError::EmptyValidationSet)
-        });
-        assert_eq!(o.verdict, Verdict::Gated);
-        assert!(o.reasons[2].contains("validation set is empty"));
-    }
-
-    fn estimate(events: u32, snips: f64, half_width: f64) -> crate::learn::off_policy::Estimate {
-        crate::learn::off_policy::Estimate {
-            events,
-            ips: snips,
-            snips,
-            snips_low: snips - half_width,
-            snips_high: snips + half_width,
-        }
-    }
-
-    /// A passed outcome whose candidate's off-policy report holds `chosen` and `active`.
-    fn passed_with(
-        chosen: crate::learn::off_policy::Estimate,
-        active: Option<crate::learn::off_policy::Estimate>,
-    ) -> GateOutcome {
-        let mut outcome = evaluate(40, counts(12, 12), &GateSettings::default(), || {
-            candidate(0.9)
-        });
-        assert_eq!(outcome.verdict, Verdict::Passed);
-        if let Some(c) = &mut outcome.candidate {
-            c.report.off_policy = Some(crate::learn::off_policy::OffPolicyReport {
-                chosen: Some(chosen),
-                uniform: None,
-                active,
-            });
-        }
-        outcome
-    }
-
-    #[test]
-    fn step_4_keeps_back_a_candidate_whose_interval_lies_below_the_published_model() {
-        let settings = GateSettings::default();
-        let mut below = passed_with(estimate(60, 0.6, 0.1), Some(estimate(60, 0.8, 0.05)));
-        check_promotion(&mut below, &settings);
-        assert_eq!(below.verdict, Verdict::Gated);
-        assert!(
-            below.reasons[3].contains("lies below"),
-            "{:?}",
-            below.reasons
-        );
-        assert!(below.candidate.is_some(), "recorded, not published");
-
-        let mut reaches = passed_with(estimate(60, 0.72, 0.1), Some(estimate(60, 0.8, 0.05)));
-        check_promotion(&mut reaches, &settings);
-        assert_eq!(reaches.verdict, Verdict::Passed);
-        assert!(
-            reaches.reasons[3].contains("reaches"),
-            "{:?}",
-            reaches.reasons
-        );
-
-        let mut few = passed_with(estimate(30, 0.2, 0.1), Some(estimate(30, 0.8, 0.05)));
-        check_promotion(&mut few, &settings);
-        assert_eq!(few.verdict, Verdict::Passed);
-        assert!(
-            few.reasons[3].contains("30 logged decisions"),
-            "{:?}",
-            few.reasons
-        );
-
-        let mut first = passed_with(estimate(60, 0.2, 0.1), None);
-        check_promotion(&mut first, &settings);
-        assert_eq!(first.verdict, Verdict::Passed);
-        assert!(
-            first.reasons[3].contains("no published model"),
-            "{:?}",
-            first.reasons
-        );
-
-        let off = GateSettings {
-            promotion_check: false,
-            ..settings
-        };
-        let mut unchecked = passed_with(estimate(60, 0.6, 0.1), Some(estimate(60, 0.8, 0.05)));
-        check_promotion(&mut unchecked, &off);
-        assert_eq!(
-            (unchecked.verdict, unchecked.reasons.len()),
-            (Verdict::Passed, 3)
-        );
-    }
-}
+mod tests;

@@ -14,6 +14,7 @@
 //! - [`gate`]: the consistency gate that decides whether a candidate is published.
 //! - [`evaluation`]: accuracies and the cross-user matrix of the paper's TABLE III.
 
+pub mod answer_bias;
 pub mod consistency;
 pub mod ensemble;
 pub mod evaluation;

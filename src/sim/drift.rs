@@ -10,6 +10,7 @@ use serde::Serialize;
 use super::drivers::{Change, drifting, session, test_set};
 use super::parallel_map;
 use super::reproduce::derive;
+use crate::learn::answer_bias::AnswerCheck;
 use crate::learn::consistency::consistency;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::{GateSettings, Verdict, evaluate};
@@ -149,7 +150,8 @@ fn follow(
             (choice.reason != SpanReason::WholeHistory).then(|| data[choice.start].0.clone());
         let span = &data[choice.start..];
         let counts = consistency(span.iter().map(|(_, f)| f));
-        let outcome = evaluate(span.len() as u64, counts, &gate, || {
+        let answers = AnswerCheck::of(span.iter().map(|(_, f)| f));
+        let outcome = evaluate(span.len() as u64, counts, answers, &gate, || {
             select(span, settings, seed, None)
         });
         let passed = outcome.verdict == Verdict::Passed;

@@ -18,6 +18,7 @@ use super::parallel_map;
 use super::reproduce::derive;
 use crate::domain::action::Action;
 use crate::domain::context::paper_grid;
+use crate::learn::answer_bias::AnswerCheck;
 use crate::learn::consistency::consistency;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::{GateSettings, Verdict, evaluate};
@@ -144,6 +145,7 @@ fn train(
     let outcome = evaluate(
         events.len() as u64,
         counts,
+        AnswerCheck::of(events.iter().map(|(_, f)| f)),
         &GateSettings::default(),
         || select(events, settings, seed, prior),
     );

@@ -18,6 +18,7 @@ use super::drivers::{Driver, fleet, random_context, test_set, unreliable};
 use super::parallel_map;
 use super::reproduce::derive;
 use crate::learn::Feedback;
+use crate::learn::answer_bias::AnswerCheck;
 use crate::learn::consistency::consistency;
 use crate::learn::evaluation::test_accuracy;
 use crate::learn::gate::{GateSettings, Verdict, evaluate, judge_candidate};
@@ -34,6 +35,8 @@ const LAST: usize = 100;
 /// The service's default `--ensemble-size` and `--min-propensity`.
 const ENSEMBLE_SIZE: u32 = 8;
 const MIN_PROPENSITY: f64 = 0.05;
+/// Rounds per block of `agreement_by_50_rounds`.
+const WINDOW: usize = 50;
 /// Events between retrains.
 const RETRAIN_EVERY: usize = 10;
 /// Consistent users (spread over the fleet's rule families), and unreliable ones of each kind.
@@ -70,6 +73,8 @@ pub struct StrategyRow {
     pub agreement: f64,
     /// The same over the last 100 rounds (all of them in a run of fewer).
     pub agreement_last_100: f64,
+    /// The same in each block of 50 rounds: how the annoyance falls as the models learn.
+    pub agreement_by_50_rounds: Vec<f64>,
     /// Greedy accuracy of the last published model on 200 fresh designations (consistent
     /// users; 0 for a user never published).
     pub final_accuracy: f64,
@@ -140,14 +145,7 @@ impl Loop<'_> {
             let greedy = serving.map(|m| m.decide_normalised(&x));
             let votes = serving.and_then(|m| m.votes_normalised(&x));
             let draw = next.rng.random();
-            let (choice, _) = choose(
-                &self.decisions,
-                &context,
-                greedy,
-                votes,
-                self.explore,
-                draw,
-            );
+            let (choice, _) = choose(&self.decisions, &context, greedy, votes, self.explore, draw);
             let reward = driver.answer(&context, choice.action, round, &mut next.rng);
             next.agreed.push(reward.value() > 0.0);
             next.events.push((
@@ -161,7 +159,8 @@ impl Loop<'_> {
             ));
         }
         let counts = consistency(next.events.iter().map(|(_, f)| f));
-        let outcome = evaluate(next.events.len() as u64, counts, &gate, || {
+        let answers = AnswerCheck::of(next.events.iter().map(|(_, f)| f));
+        let outcome = evaluate(next.events.len() as u64, counts, answers, &gate, || {
             select(&next.events, self.settings, seed, population)
         });
         next.passed = outcome.verdict == Verdict::Passed;
@@ -326,6 +325,14 @@ pub fn run(
                         .iter()
                         .flat_map(|r| r.agreed[rounds.saturating_sub(LAST)..].iter().copied()),
                 ),
+                agreement_by_50_rounds: (0..rounds.div_ceil(WINDOW))
+                    .map(|w| {
+                        share(consistent.iter().flat_map(|r| {
+                            let end = ((w + 1) * WINDOW).min(r.agreed.len());
+                            r.agreed[(w * WINDOW).min(end)..end].iter().copied()
+                        }))
+                    })
+                    .collect(),
                 final_accuracy: consistent.iter().map(|r| r.accuracy).sum::<f64>()
                     / consistent.len().max(1) as f64,
                 passed,

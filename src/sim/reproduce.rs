@@ -13,6 +13,7 @@ use serde::Serialize;
 
 use super::subjects::{PANEL, Session, Subject, run_protocol};
 use crate::learn::Demonstration;
+use crate::learn::answer_bias::AnswerCheck;
 use crate::learn::consistency::consistency;
 use crate::learn::evaluation::{cross_matrix, customized_means};
 use crate::learn::gate::{GateSettings, Verdict, evaluate};
@@ -43,7 +44,10 @@ impl Experiment {
             seed_base,
             subjects: PANEL.to_vec(),
             selection: SelectionSettings::paper(hyperparams, 0.2),
-            gate: GateSettings::default(),
+            gate: GateSettings {
+                answer_bias_check: false,
+                ..GateSettings::default()
+            },
         }
     }
 }
@@ -132,7 +136,8 @@ fn run_subject(exp: &Experiment, seed: u64, index: usize) -> Outcome {
     let mut rng = ChaCha8Rng::seed_from_u64(derive(seed, index, 0));
     let Session { feedback, test_set } = run_protocol(subject, &mut rng);
     let counts = consistency(feedback.iter().map(|(_, f)| f));
-    let outcome = evaluate(feedback.len() as u64, counts, &exp.gate, || {
+    let answers = AnswerCheck::of(feedback.iter().map(|(_, f)| f));
+    let outcome = evaluate(feedback.len() as u64, counts, answers, &exp.gate, || {
         select(&feedback, &exp.selection, derive(seed, index, 1), None)
     });
     let oracle = test_set

@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use super::schedule::{Claim, Schedule, Settled};
 use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
+use crate::learn::answer_bias::AnswerCheck;
 use crate::learn::gate::{check_promotion, evaluate};
 use crate::learn::off_policy::of_model;
 use crate::learn::selection::{Prior, select};
@@ -130,9 +131,14 @@ impl Worker {
                     recent_start(data.latest_span.as_ref()),
                 );
                 let span = &data.events[choice.start..];
-                let mut outcome = evaluate(span.len() as u64, choice.span, &settings.gate, || {
-                    select(span, &settings.selection, seed, prior.as_ref())
-                });
+                let answers = AnswerCheck::of(span.iter().map(|(_, f)| f));
+                let mut outcome = evaluate(
+                    span.len() as u64,
+                    choice.span,
+                    answers,
+                    &settings.gate,
+                    || select(span, &settings.selection, seed, prior.as_ref()),
+                );
                 let record = choice.record(&data.events, &data.occurred_at);
                 if let Some(c) = &mut outcome.candidate {
                     c.report.span = Some(record.clone());

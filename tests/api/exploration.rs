@@ -118,7 +118,10 @@ async fn no_decision_crosses_the_envelope_single_or_batch() {
         u64::from(inside_count) + 1,
         "{population}"
     );
-    assert_eq!(total("greedy") + total("uniform") + total("epsilon"), 401);
+    assert_eq!(
+        total("greedy") + total("uniform") + total("epsilon") + total("thompson"),
+        401
+    );
     let personal = tallies.iter().find(|t| t["source"] == "personal").unwrap();
     assert_eq!(personal["decisions"], 201, "{personal}");
     app.stop().await;
@@ -126,7 +129,11 @@ async fn no_decision_crosses_the_envelope_single_or_batch() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn epsilon_explores_around_the_model_and_feedback_carries_its_propensity() {
-    let app = spawn_app_with(|a| a.decisions.epsilon = 0.4).await;
+    let app = spawn_app_with(|a| {
+        a.decisions.exploration = "epsilon".into();
+        a.decisions.epsilon = 0.4;
+    })
+    .await;
     // Without a model, explore: true is the coin.
     let d = app.decide("new-car", ctx(50.0, 30.0, 90.0), true).await;
     assert_eq!(
@@ -277,7 +284,8 @@ async fn an_admin_switches_exploration_off_for_every_process_and_it_stays_off() 
     assert_eq!(status, StatusCode::OK, "{view}");
     assert_eq!(
         view,
-        json!({"enabled": true, "strategy": "epsilon", "epsilon": 0.1})
+        json!({"enabled": true, "strategy": "thompson", "epsilon": 0.1,
+               "ensemble_size": 8, "min_propensity": 0.05})
     );
     for token in [&fleet, &dashboard] {
         let off = Some(json!({"enabled": false}));
@@ -331,4 +339,59 @@ async fn an_admin_switches_exploration_off_for_every_process_and_it_stays_off() 
     .await;
     other.stop().await;
     app.stop().await;
+}
+
+/// A short online loop through HTTP under the default, Thompson sampling: a user who wants a
+/// lane change when the rear gap is over 35 m answers every exploring decision; the worker
+/// retrains between drives of 20 decisions. The user ends up agreeing with most decisions, every
+/// propensity is a members' share (mixed up to 0.05), and the gate judged the answers.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn thompson_learns_a_user_online_with_exact_propensities() {
+    let app = spawn_app_with(|_| {}).await;
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let levels = |i: usize| tactician::domain::context::FEATURES[i].levels;
+    let allowed: Vec<f64> = (1..8)
+        .map(|k| f64::from(k) / 8.0)
+        .chain([0.05, 0.95, 0.5])
+        .collect();
+    let mut agreed = Vec::new();
+    for round in 0..160 {
+        let pick = |rng: &mut ChaCha8Rng, i: usize| levels(i)[rng.random_range(0..levels(i).len())];
+        let (front, rear, speed) = (pick(&mut rng, 0), pick(&mut rng, 1), pick(&mut rng, 2));
+        let d = app.decide("online", ctx(front, rear, speed), true).await;
+        let p = d["propensity"].as_f64().unwrap();
+        assert!(
+            allowed.iter().any(|a| (a - p).abs() < 1e-12),
+            "round {round}: {d}"
+        );
+        let wanted = if rear > 35.0 {
+            "lane_change"
+        } else {
+            "lane_keep"
+        };
+        let yes = d["action"] == wanted;
+        agreed.push(yes);
+        let (status, stored) = app
+            .feedback(
+                "online",
+                json!({"decision_id": d["decision_id"], "reward": if yes { 1 } else { -1 }}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{stored}");
+        assert_eq!(stored["propensity"], d["propensity"], "{stored}");
+        if d["policy"]["source"] == "personal" {
+            assert_eq!(d["strategy"], "thompson", "{d}");
+        }
+        // As a car would, between drives: the worker catches up every 20 answers.
+        if round % 20 == 19 {
+            app.settled_model("online").await;
+        }
+    }
+    let model = app.settled_model("online").await;
+    assert_eq!(model["status"], "active", "{model}");
+    assert_eq!(model["training"]["ensemble_members"], 8, "{model}");
+    let reasons = model["gate"]["reasons"].to_string();
+    assert!(reasons.contains("randomized decisions"), "{reasons}");
+    let late = agreed[110..].iter().filter(|a| **a).count();
+    assert!(late >= 38, "agreed with {late} of the last 50 decisions");
 }

@@ -88,7 +88,10 @@ fn an_ensemble_round_trips_and_its_form_is_checked() {
     let members: Vec<Model> = [0.125, -0.375, 1.5].into_iter().map(constant).collect();
     let model = Model::Ensemble(Arc::new(Ensemble::new(constant(0.25), &members).unwrap()));
     let text = serde_json::to_string(&model).unwrap();
-    assert!(text.starts_with(r#"{"model":{"learner":"additive""#), "{text}");
+    assert!(
+        text.starts_with(r#"{"model":{"learner":"additive""#),
+        "{text}"
+    );
     assert!(text.contains(r#""members":[[0.125,"#), "{text}");
     assert_eq!(serde_json::from_str::<Model>(&text).unwrap(), model);
     assert_eq!(model.greedy(), &constant(0.25));
