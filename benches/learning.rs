@@ -201,6 +201,14 @@ fn retrain_with_selection(c: &mut Criterion) {
         g.bench_function(format!("{}_selection_cv", subject.name), |b| {
             b.iter(|| select(black_box(&session.feedback), &cv, 3, None).unwrap())
         });
+        // The same retrain with Thompson sampling's 8 members (target: ≤ 3× the above).
+        let with_members = SelectionSettings {
+            ensemble_members: 8,
+            ..cv.clone()
+        };
+        g.bench_function(format!("{}_selection_cv_ensemble_8", subject.name), |b| {
+            b.iter(|| select(black_box(&session.feedback), &with_members, 3, None).unwrap())
+        });
     }
     g.finish();
 }
@@ -224,6 +232,20 @@ fn model_scores(c: &mut Criterion) {
         let model = select(&session.feedback, &only, 3, None).unwrap().model;
         g.bench_function(learner.as_str(), |b| {
             b.iter(|| black_box(&model).evaluate(black_box(&context)))
+        });
+        // A Thompson decision's work: the model's scores and its 8 members' votes
+        // (target: ≤ 2 µs).
+        let members = SelectionSettings {
+            ensemble_members: 8,
+            ..only
+        };
+        let model = select(&session.feedback, &members, 3, None).unwrap().model;
+        assert_eq!(model.members(), 8);
+        g.bench_function(format!("{}_with_8_members", learner.as_str()), |b| {
+            b.iter(|| {
+                let x = black_box(&context).normalised();
+                (model.evaluate_normalised(&x), model.votes_normalised(&x))
+            })
         });
     }
     g.finish();

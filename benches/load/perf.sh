@@ -165,7 +165,7 @@ bench_retrain() {
     "$load_root/target/release/examples/post_sessions" "http://$address" "$TOKEN" "$users"
     kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
     local paper defaults cores
-    time_worker paper "$users" 1 --learners paper --model-selection split --population-prior off --history-window 0 --promotion-check off
+    time_worker paper "$users" 1 --learners paper --model-selection split --population-prior off --history-window 0 --promotion-check off --answer-bias-check off --exploration uniform
     paper=$elapsed
     time_worker defaults "$users" 1; defaults=$elapsed
     time_worker cores "$users" "$(cpu_count)"; cores=$elapsed
