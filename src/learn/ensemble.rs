@@ -115,10 +115,7 @@ impl Ensemble {
             Model::Logistic(m) => {
                 let row = m.basis().row(x);
                 for member in self.member_params() {
-                    let z: f64 = row
-                        .entries()
-                        .map(|(i, v)| v * member.get(i).map_or(0.0, |w| f64::from(*w)))
-                        .sum();
+                    let z = row.dot(member);
                     let change = match prior {
                         Some((weight, population)) => {
                             preferred(blend(weight, sigmoid(z), population)) == Action::LaneChange

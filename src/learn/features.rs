@@ -47,10 +47,11 @@ impl Row {
             .map(|(&i, &v)| (usize::from(i), v))
     }
 
-    /// The dot product with a weight vector of the basis's length.
-    pub fn dot(&self, weights: &[f64]) -> f64 {
+    /// The dot product with a weight vector of the basis's length (`f64`, or a Thompson
+    /// member's `f32`).
+    pub fn dot<W: Copy + Into<f64>>(&self, weights: &[W]) -> f64 {
         self.entries()
-            .map(|(i, v)| weights.get(i).map_or(0.0, |w| w * v))
+            .map(|(i, v)| weights.get(i).map_or(0.0, |w| (*w).into() * v))
             .sum()
     }
 

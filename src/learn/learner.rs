@@ -178,6 +178,18 @@ pub trait Learner: Sync {
             .map(|s| self.fit(training, held_out, *s, hyperparams, seed))
             .collect()
     }
+    /// [`Learner::fit`] for a model that is never published itself (a Thompson member): the
+    /// same model, but a learner may skip what only a published model reports.
+    fn fit_unreported(
+        &self,
+        training: &[Feedback],
+        held_out: &[Feedback],
+        strength: Option<f64>,
+        hyperparams: &ValidHyperparams,
+        seed: u64,
+    ) -> Result<Fitted, TrainError> {
+        self.fit(training, held_out, strength, hyperparams, seed)
+    }
     /// [`Learner::fit_path`] for fits that are only scored, never published (a fold's): the
     /// same models, but a learner may skip what only a published model reports.
     fn fit_path_to_score(

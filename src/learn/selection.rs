@@ -172,7 +172,7 @@ pub fn select(
     let mut accuracy = scored[winner].accuracy().unwrap_or(0.0);
     let mut fitted = match scored[winner].fitted.take() {
         Some(fitted) => fitted,
-        None if refit => fit_on(learner, events, strength, settings, seed)?,
+        None if refit => fit_on(learner, events, strength, settings, seed, false)?,
         None => return Err(TrainError::NoCandidate),
     };
     if let Some(prior) = prior.filter(|_| settings.population_prior)
@@ -229,7 +229,7 @@ fn with_members(
                 .into_iter()
                 .map(|j| events[j].clone())
                 .collect();
-            fit_on(learner, &resample, strength, settings, seed)
+            fit_on(learner, &resample, strength, settings, seed, true)
                 .ok()
                 .map(|f| f.model)
         })
@@ -251,21 +251,31 @@ fn member_seed(seed: u64, i: u32) -> u64 {
     scramble((seed ^ 0x7468_6f6d_7073_6f6e).wrapping_add((u64::from(i) + 1).wrapping_mul(GOLDEN)))
 }
 
-/// Fits a learner on all of `events`; one that holds out trains on the hash split's training
-/// side and stops by its validation side, as it always has.
+/// Fits a learner on all of `events` ([`Learner::fit_unreported`] when `unreported`, for a
+/// model never published itself); one that holds out trains on the hash split's training side
+/// and stops by its validation side, as it always has.
 fn fit_on(
     learner: &dyn Learner,
     events: &[(String, Feedback)],
     strength: Option<f64>,
     settings: &SelectionSettings,
     seed: u64,
+    unreported: bool,
 ) -> Result<Fitted, TrainError> {
+    let fit = |training: &[Feedback], held_out: &[Feedback]| {
+        let hp = &settings.hyperparams;
+        if unreported {
+            learner.fit_unreported(training, held_out, strength, hp, seed)
+        } else {
+            learner.fit(training, held_out, strength, hp, seed)
+        }
+    };
     if learner.holds_out() {
         let (training, held_out) = split_feedback(events, settings.validation_fraction);
-        learner.fit(&training, &held_out, strength, &settings.hyperparams, seed)
+        fit(&training, &held_out)
     } else {
         let training: Vec<Feedback> = events.iter().map(|(_, f)| *f).collect();
-        learner.fit(&training, &[], strength, &settings.hyperparams, seed)
+        fit(&training, &[])
     }
 }
 

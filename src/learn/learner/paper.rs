@@ -33,6 +33,17 @@ impl Learner for PaperLearner {
     ) -> Result<Fitted, TrainError> {
         train(training, held_out, hyperparams, seed).map(fitted)
     }
+    /// Without the learning curve, which nobody reads for a member.
+    fn fit_unreported(
+        &self,
+        training: &[Feedback],
+        held_out: &[Feedback],
+        _strength: Option<f64>,
+        hyperparams: &ValidHyperparams,
+        seed: u64,
+    ) -> Result<Fitted, TrainError> {
+        train_unrecorded(training, held_out, hyperparams, seed).map(fitted)
+    }
     /// Without the learning curve, which nobody reads for a fold.
     fn fit_path_to_score(
         &self,
@@ -41,7 +52,7 @@ impl Learner for PaperLearner {
         hyperparams: &ValidHyperparams,
         seed: u64,
     ) -> Vec<Result<Fitted, TrainError>> {
-        vec![train_unrecorded(training, held_out, hyperparams, seed).map(fitted)]
+        vec![self.fit_unreported(training, held_out, None, hyperparams, seed)]
     }
 }
 
