@@ -26,8 +26,15 @@ fn random_context(rng: &mut ChaCha8Rng) -> (f64, f64, f64) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_to_end() {
-    // The learners' defaults; decisions log by the coin, so every propensity is 0.5.
-    let app = spawn_app_with(|a| a.decisions.exploration = "uniform".into()).await;
+    // The learners' defaults; decisions log by the coin, so every propensity is 0.5. One
+    // retrain after the whole session, not several along it: the first published model is
+    // then the one trained on all 180 decisions.
+    let app = spawn_app_with(|a| {
+        a.decisions.exploration = "uniform".into();
+        a.retrain_debounce_ms = 3_000;
+        a.retrain_max_delay_ms = 30_000;
+    })
+    .await;
     let mut rng = ChaCha8Rng::seed_from_u64(19);
     let mut agreements = 0;
     // Exploring decisions answered by the rule: the fleet's own logging, propensity 0.5.
@@ -105,21 +112,24 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
         let body = json!({"decision_id": d["decision_id"], "reward": if agreed { 1 } else { -1 }});
         assert_eq!(app.feedback("car-1", body).await.0, StatusCode::CREATED);
     }
-    let next = crate::helpers::eventually(
+    // The newest candidate, published or kept back by step 4 (either way it was compared).
+    let (next, gate) = crate::helpers::eventually(
         std::time::Duration::from_secs(60),
         "the next training",
         || async {
             let (_, m) = app.model("car-1").await;
+            let (_, versions) = app.get("/v1/users/car-1/model/versions").await;
+            let newest = versions["versions"][0].clone();
             (m["pending_retrain"] == false
-                && m["training"]["off_policy"]["uniform"]["events"] == 190)
-                .then_some(m)
+                && newest["training"]["off_policy"]["uniform"]["events"] == 190)
+                .then(|| (newest, m["gate"].clone()))
         },
     )
     .await;
     let active = &next["training"]["off_policy"]["active"];
     assert_eq!(active["events"], 190, "{next}");
     // Gate step 4 compared the two on those 190 decisions.
-    let reasons = next["gate"]["reasons"].as_array().unwrap();
+    let reasons = gate["reasons"].as_array().unwrap();
     let step_4 = reasons.last().and_then(Value::as_str).unwrap_or_default();
     assert!(
         step_4.contains("the published model's") && step_4.contains("190 logged decisions"),
