@@ -49,10 +49,12 @@ impl Default for GateSettings {
 pub const MIN_LOGGED_FOR_PROMOTION: u32 = 50;
 
 /// Step 4, after a candidate passed step 3 and its report holds the published model's
-/// off-policy estimate: a candidate whose SNIPS interval lies wholly below that estimate is
+/// off-policy estimate on the decisions that model was not trained on (`published` says
+/// whether there is one): a candidate whose SNIPS interval lies wholly below that estimate is
 /// recorded with the reason and not published. Skipped, and the verdict says why, before a
-/// published model or with fewer than [`MIN_LOGGED_FOR_PROMOTION`] logged decisions.
-pub fn check_promotion(outcome: &mut GateOutcome, settings: &GateSettings) {
+/// published model, or with fewer than [`MIN_LOGGED_FOR_PROMOTION`] logged decisions for the
+/// candidate or for the published model.
+pub fn check_promotion(outcome: &mut GateOutcome, settings: &GateSettings, published: bool) {
     let Some(candidate) = &outcome.candidate else {
         return;
     };
@@ -61,15 +63,23 @@ pub fn check_promotion(outcome: &mut GateOutcome, settings: &GateSettings) {
     }
     let report = candidate.report.off_policy.unwrap_or_default();
     let logged = report.chosen.map_or(0, |e| e.events);
+    let unseen = report.active.map_or(0, |e| e.events);
     let reason = match (report.chosen, report.active) {
-        (_, None) => "promotion check skipped: no published model to compare with".to_string(),
+        (_, None) if !published => {
+            "promotion check skipped: no published model to compare with".to_string()
+        }
+        (Some(_), _) if logged >= MIN_LOGGED_FOR_PROMOTION && unseen < MIN_LOGGED_FOR_PROMOTION => {
+            format!(
+                "promotion check skipped: the published model has {unseen} logged decisions it was not trained on (needs {MIN_LOGGED_FOR_PROMOTION})"
+            )
+        }
         (Some(chosen), Some(active)) if logged >= MIN_LOGGED_FOR_PROMOTION => {
             let below = chosen.snips_high < active.snips;
             if below {
                 outcome.verdict = Verdict::Gated;
             }
             format!(
-                "candidate SNIPS {:.3} [{:.3}, {:.3}] {} the published model's {:.3} on {logged} logged decisions",
+                "candidate SNIPS {:.3} [{:.3}, {:.3}] on {logged} logged decisions {} the published model's {:.3} on the {unseen} it was not trained on",
                 chosen.snips,
                 chosen.snips_low,
                 chosen.snips_high,

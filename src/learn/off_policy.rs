@@ -48,8 +48,8 @@ pub struct OffPolicyReport {
     pub chosen: Option<Estimate>,
     /// The uniform policy (propensity ½ for either arm).
     pub uniform: Option<Estimate>,
-    /// The published model on the same events; it was trained on most of them, so this is
-    /// an in-sample estimate, optimistic for it.
+    /// The published model on the span's events it was not trained on (those stored after
+    /// its training span); `None` before there are any.
     pub active: Option<Estimate>,
 }
 

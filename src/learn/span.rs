@@ -97,6 +97,18 @@ pub struct TrainingSpan {
     pub whole_consistency_ratio: Option<f64>,
 }
 
+impl TrainingSpan {
+    /// Where the events this span covered end in `events`, the same user's log now (it only
+    /// grows while the user lives): the index after its last event. `None` when its first
+    /// event is not there.
+    pub fn end_in(&self, events: &[(String, Feedback)]) -> Option<usize> {
+        let first = self.first_event_id.as_deref()?;
+        let start = events.iter().position(|(id, _)| id == first)?;
+        let end = start.saturating_add(usize::try_from(self.events).ok()?);
+        (end <= events.len()).then_some(end)
+    }
+}
+
 impl SpanChoice {
     /// The record of this choice over `events`, with each event's time.
     pub fn record(&self, events: &[(String, Feedback)], times: &[Timestamp]) -> TrainingSpan {

@@ -142,14 +142,23 @@ impl Worker {
                 let record = choice.record(&data.events, &data.occurred_at);
                 if let Some(c) = &mut outcome.candidate {
                     c.report.span = Some(record.clone());
-                    // The model this candidate would replace, on the same logged decisions.
+                    // The model this candidate would replace, on the span's logged decisions
+                    // that model was not trained on: on the others its estimate is in-sample
+                    // and would favour it over a cross-fitted candidate.
                     if let (Some(report), Some(active)) =
                         (&mut c.report.off_policy, &data.published)
                     {
-                        report.active = of_model(&active.model, span.iter().map(|(_, f)| f));
+                        let unseen = active
+                            .report
+                            .span
+                            .as_ref()
+                            .and_then(|s| s.end_in(&data.events))
+                            .map_or(data.events.len(), |end| end.max(choice.start));
+                        report.active =
+                            of_model(&active.model, data.events[unseen..].iter().map(|(_, f)| f));
                     }
                 }
-                check_promotion(&mut outcome, &settings.gate);
+                check_promotion(&mut outcome, &settings.gate, data.published.is_some());
                 (span.len(), choice.span, record, outcome)
             })
             .await;

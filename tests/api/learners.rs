@@ -102,10 +102,10 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
     let (_, versions) = app.get("/v1/users/car-1/model/versions").await;
     assert_eq!(versions["versions"][0]["training"], *training);
 
-    // Ten more logged decisions: the next candidate is estimated beside the published model,
-    // on the same 190 logged decisions.
+    // Sixty more logged decisions: the next candidate is estimated beside the published
+    // model, which is estimated on those sixty only (it was trained on the others).
     let before = model["active_version"].as_i64().unwrap();
-    for _ in 0..10 {
+    for _ in 0..60 {
         let (front, rear, speed) = random_context(&mut rng);
         let d = app.decide("car-1", ctx(front, rear, speed), true).await;
         let agreed = (d["action"] == "lane_change") == conjunction(front, rear);
@@ -121,18 +121,19 @@ async fn the_default_settings_learn_a_conjunction_with_a_nonlinear_learner_end_t
             let (_, versions) = app.get("/v1/users/car-1/model/versions").await;
             let newest = versions["versions"][0].clone();
             (m["pending_retrain"] == false
-                && newest["training"]["off_policy"]["uniform"]["events"] == 190)
+                && newest["training"]["off_policy"]["uniform"]["events"] == 240)
                 .then(|| (newest, m["gate"].clone()))
         },
     )
     .await;
     let active = &next["training"]["off_policy"]["active"];
-    assert_eq!(active["events"], 190, "{next}");
-    // Gate step 4 compared the two on those 190 decisions.
+    assert_eq!(active["events"], 60, "{next}");
+    // Gate step 4 compared the two.
     let reasons = gate["reasons"].as_array().unwrap();
     let step_4 = reasons.last().and_then(Value::as_str).unwrap_or_default();
     assert!(
-        step_4.contains("the published model's") && step_4.contains("190 logged decisions"),
+        step_4.contains("on 240 logged decisions")
+            && step_4.contains("on the 60 it was not trained on"),
         "{reasons:?}"
     );
     assert!(

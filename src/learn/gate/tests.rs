@@ -171,7 +171,7 @@ fn passed_with(
 fn step_4_keeps_back_a_candidate_whose_interval_lies_below_the_published_model() {
     let settings = GateSettings::default();
     let mut below = passed_with(estimate(60, 0.6, 0.1), Some(estimate(60, 0.8, 0.05)));
-    check_promotion(&mut below, &settings);
+    check_promotion(&mut below, &settings, true);
     assert_eq!(below.verdict, Verdict::Gated);
     assert!(
         below.reasons.last().unwrap().contains("lies below"),
@@ -181,7 +181,7 @@ fn step_4_keeps_back_a_candidate_whose_interval_lies_below_the_published_model()
     assert!(below.candidate.is_some(), "recorded, not published");
 
     let mut reaches = passed_with(estimate(60, 0.72, 0.1), Some(estimate(60, 0.8, 0.05)));
-    check_promotion(&mut reaches, &settings);
+    check_promotion(&mut reaches, &settings, true);
     assert_eq!(reaches.verdict, Verdict::Passed);
     assert!(
         reaches.reasons.last().unwrap().contains("reaches"),
@@ -190,7 +190,7 @@ fn step_4_keeps_back_a_candidate_whose_interval_lies_below_the_published_model()
     );
 
     let mut few = passed_with(estimate(30, 0.2, 0.1), Some(estimate(30, 0.8, 0.05)));
-    check_promotion(&mut few, &settings);
+    check_promotion(&mut few, &settings, true);
     assert_eq!(few.verdict, Verdict::Passed);
     assert!(
         few.reasons.last().unwrap().contains("30 logged decisions"),
@@ -198,8 +198,34 @@ fn step_4_keeps_back_a_candidate_whose_interval_lies_below_the_published_model()
         few.reasons
     );
 
+    // The published model's estimate counts only decisions it was not trained on.
+    let mut unseen = passed_with(estimate(60, 0.2, 0.1), Some(estimate(12, 0.9, 0.1)));
+    check_promotion(&mut unseen, &settings, true);
+    assert_eq!(unseen.verdict, Verdict::Passed);
+    assert!(
+        unseen
+            .reasons
+            .last()
+            .unwrap()
+            .contains("12 logged decisions it was not trained on"),
+        "{:?}",
+        unseen.reasons
+    );
+    let mut none_unseen = passed_with(estimate(60, 0.2, 0.1), None);
+    check_promotion(&mut none_unseen, &settings, true);
+    assert_eq!(none_unseen.verdict, Verdict::Passed);
+    assert!(
+        none_unseen
+            .reasons
+            .last()
+            .unwrap()
+            .contains("0 logged decisions it was not"),
+        "{:?}",
+        none_unseen.reasons
+    );
+
     let mut first = passed_with(estimate(60, 0.2, 0.1), None);
-    check_promotion(&mut first, &settings);
+    check_promotion(&mut first, &settings, false);
     assert_eq!(first.verdict, Verdict::Passed);
     assert!(
         first.reasons.last().unwrap().contains("no published model"),
@@ -213,7 +239,7 @@ fn step_4_keeps_back_a_candidate_whose_interval_lies_below_the_published_model()
     };
     let mut unchecked = passed_with(estimate(60, 0.6, 0.1), Some(estimate(60, 0.8, 0.05)));
     let before = unchecked.reasons.len();
-    check_promotion(&mut unchecked, &off);
+    check_promotion(&mut unchecked, &off, true);
     assert_eq!(
         (unchecked.verdict, unchecked.reasons.len()),
         (Verdict::Passed, before)

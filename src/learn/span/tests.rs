@@ -174,3 +174,22 @@ fn a_recent_span_not_yet_published_goes_on_while_the_old_model_still_disagrees()
     let choice = choose_span(&history, 200, 0.6, 10, Some(published), Some("e185"));
     assert_eq!((choice.start, choice.reason), (185, SpanReason::Continued));
 }
+
+#[test]
+fn a_recorded_span_ends_where_its_events_ended_in_the_grown_log() {
+    let trained = events(100, 0, 9, old);
+    let mut grown = trained.clone();
+    grown.extend(events(40, 100, 10, old));
+    let times = vec![Timestamp::now(); trained.len()];
+    let whole = choose_span(&trained, 0, 0.6, 10, None, None).record(&trained, &times);
+    assert_eq!(whole.end_in(&grown), Some(100));
+    let recent = SpanChoice {
+        start: 70,
+        ..choose_span(&trained, 0, 0.6, 10, None, None)
+    }
+    .record(&trained, &times);
+    assert_eq!((recent.events, recent.end_in(&grown)), (30, Some(100)));
+    // A log that no longer holds the span's first event, or is shorter than the span.
+    assert_eq!(whole.end_in(&grown[1..]), None);
+    assert_eq!(whole.end_in(&grown[..50]), None);
+}
