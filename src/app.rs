@@ -12,16 +12,18 @@ use tokio_util::task::TaskTracker;
 use crate::auth::registry::{REFRESH_INTERVAL, TokenRegistry};
 use crate::config::ServeArgs;
 use crate::domain::timestamp::Timestamp;
-use crate::http::EdgeSettings;
 use crate::http::auth::TokenRateLimit;
 use crate::http::evaluation::EvaluationCache;
 use crate::http::serve::{ConnectionLimits, default_max_connections, serve};
 use crate::http::state::{AppState, HttpSettings, Services};
+use crate::http::{EdgeSettings, Surface};
 use crate::metrics::Metrics;
 use crate::serving::cache::PolicyCache;
 use crate::serving::decide::Decider;
 use crate::serving::decision_id::DecisionKey;
-use crate::store::sqlite::{SqliteSettings, SqliteStore};
+use crate::serving::follow::Follower;
+use crate::store::changes::CHANGES_KEPT;
+use crate::store::open::{Engine, StoreSettings};
 use crate::store::{ChangeSink, Store};
 use crate::worker::Worker;
 
@@ -53,20 +55,20 @@ pub async fn run(
     let metrics = Arc::new(Metrics::default());
     let cache = Arc::new(PolicyCache::default());
     let batch_metrics = Arc::clone(&metrics);
-    let (sqlite, writer_task) = SqliteStore::open(
-        &SqliteSettings {
+    let (store, writer_task) = crate::store::open::open(
+        &StoreSettings {
             url: args.database_url.clone(),
             max_batch: args.write_batch_max,
-            readers: args.db_readers,
             batch_wait: Duration::from_millis(args.write_batch_wait_ms),
+            sqlite_readers: args.db_readers,
+            pool_size: args.db_pool_size,
         },
         Arc::clone(&cache) as Arc<dyn ChangeSink>,
         Arc::new(move |n| batch_metrics.record_batch(n)),
     )
     .await?;
-    let store: Arc<dyn Store> = Arc::new(sqlite);
     let ready = store.readiness().await?;
-    tracing::info!(sqlite_version = %ready.sqlite_version, database_url = %args.database_url, "database ready");
+    tracing::info!(database = ready.engine, database_version = %ready.version, "database ready");
 
     let secret = store.decision_secret().await?;
     let key = DecisionKey::new(&secret).map_err(AppError::Settings)?;
@@ -106,11 +108,19 @@ pub async fn run(
         )));
     }
 
+    // Started before the cache is warmed, so nothing published meanwhile is missed.
+    let follower = Follower::start(Arc::clone(&store), Arc::clone(&cache)).await?;
     if let Some(p) = store.published_population().await? {
         cache.load_population(p);
     }
     let tracker = TaskTracker::new();
     tracker.spawn(warm(Arc::clone(&store), Arc::clone(&cache)));
+    if args.role != crate::config::ProcessRole::Worker {
+        tracker.spawn(follower.run(
+            Duration::from_millis(args.poll_interval_ms),
+            shutdown.clone(),
+        ));
+    }
     tracker.spawn(forget_erasures(
         Arc::clone(&store),
         crate::config::secs_as_millis(args.decision_ttl_secs),
@@ -146,36 +156,36 @@ pub async fn run(
         rate_limit: TokenRateLimit::new(args.rate_limit_per_second).map(Arc::new),
     });
     let address = listener.local_addr()?;
-    if args.role == crate::config::ProcessRole::Worker {
-        tracing::info!("worker only: not serving HTTP");
-        drop(listener);
-        // Nothing will use the handlers' state; holding it would keep the store, and so the
-        // writer, alive past shutdown.
-        drop(state);
-        shutdown.cancelled().await;
+    let surface = if args.role == crate::config::ProcessRole::Worker {
+        Surface::Operations
     } else {
-        tracing::info!(%address, "listening");
-        let edge = EdgeSettings {
-            request_timeout: Duration::from_secs(args.request_timeout_secs.max(1)),
-            max_concurrent_requests: args.max_concurrent_requests,
-            cors_allowed_origins: args.cors_allowed_origins.clone(),
-        };
-        let app = crate::http::router(state, &edge);
-        let limits = ConnectionLimits {
-            header_read_timeout: Duration::from_secs(args.header_read_timeout_secs),
-            keep_alive_timeout: Duration::from_secs(args.keep_alive_timeout_secs),
-            max_connections: args.max_connections.map_or_else(
-                // The readers and the writer.
-                || default_max_connections(args.db_readers as usize + 1),
-                |n| usize::try_from(n).unwrap_or(usize::MAX),
-            ),
-        };
-        tracing::info!(
-            max_connections = limits.max_connections,
-            "connection limits"
-        );
-        serve(listener, app, limits, shutdown.clone()).await;
-    }
+        Surface::Api
+    };
+    tracing::info!(%address, ?surface, "listening");
+    let edge = EdgeSettings {
+        request_timeout: Duration::from_secs(args.request_timeout_secs.max(1)),
+        max_concurrent_requests: args.max_concurrent_requests,
+        cors_allowed_origins: args.cors_allowed_origins.clone(),
+    };
+    let app = crate::http::router(state, &edge, surface);
+    // The connections a request can use: SQLite's readers and its writer, or the pool.
+    let database_connections = match Engine::of(&args.database_url) {
+        Ok(Engine::Postgres) => args.db_pool_size as usize,
+        _ => args.db_readers as usize + 1,
+    };
+    let limits = ConnectionLimits {
+        header_read_timeout: Duration::from_secs(args.header_read_timeout_secs),
+        keep_alive_timeout: Duration::from_secs(args.keep_alive_timeout_secs),
+        max_connections: args.max_connections.map_or_else(
+            || default_max_connections(database_connections),
+            |n| usize::try_from(n).unwrap_or(usize::MAX),
+        ),
+    };
+    tracing::info!(
+        max_connections = limits.max_connections,
+        "connection limits"
+    );
+    serve(listener, app, limits, shutdown.clone()).await;
     shutdown.cancel();
     tracker.close();
     tracker.wait().await;
@@ -188,13 +198,18 @@ pub async fn run(
     Ok(())
 }
 
-/// Deletes, once a minute until shutdown, the erasures older than the decision lifetime: no
-/// decision id they could refuse is still valid.
+/// Deletes, once a minute until shutdown, the erasures older than the decision lifetime (no
+/// decision id they could refuse is still valid) and the logged changes older than
+/// [`CHANGES_KEPT`].
 async fn forget_erasures(store: Arc<dyn Store>, ttl_ms: i64, shutdown: CancellationToken) {
     loop {
-        let before = Timestamp::unix_ms_now().saturating_sub(ttl_ms);
-        if let Err(e) = store.forget_erasures(before).await {
+        let now = Timestamp::unix_ms_now();
+        if let Err(e) = store.forget_erasures(now.saturating_sub(ttl_ms)).await {
             tracing::warn!(error = %e.chain(), "could not forget old erasures");
+        }
+        let kept = i64::try_from(CHANGES_KEPT.as_millis()).unwrap_or(i64::MAX);
+        if let Err(e) = store.forget_changes(now.saturating_sub(kept)).await {
+            tracing::warn!(error = %e.chain(), "could not forget old changes");
         }
         tokio::select! {
             () = shutdown.cancelled() => return,

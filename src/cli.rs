@@ -258,6 +258,11 @@ pub async fn healthcheck(args: &HealthcheckArgs) -> Result<(), Box<dyn std::erro
 
 /// Runs `tactician backup`: a consistent online copy of the database at a new path.
 pub async fn backup(args: &BackupArgs) -> Result<(), Box<dyn std::error::Error>> {
+    if crate::store::open::Engine::of(&args.db.database_url)?
+        == crate::store::open::Engine::Postgres
+    {
+        return Err("tactician backup copies a SQLite file; back up a PostgreSQL database with its own tools: pg_dump (a logical copy, safe while the service runs) or pg_basebackup".into());
+    }
     let target = &args.path;
     if target.exists() {
         return Err(format!("backup target {} already exists", target.display()).into());
@@ -277,39 +282,55 @@ pub async fn backup(args: &BackupArgs) -> Result<(), Box<dyn std::error::Error>>
     Ok(())
 }
 
-/// Runs a `tactician token` command against the database directly.
+/// Runs a `tactician token` command against the database directly (beside a running server
+/// or without one): it opens the existing database, either engine, and changes its tokens
+/// through the store, which moves the version every server polls.
 pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Error>> {
-    use crate::store::sqlite::{open_existing, tokens};
-    use sqlx::Connection;
+    let db = match command {
+        TokenCommand::Create { db, .. }
+        | TokenCommand::List { db }
+        | TokenCommand::Revoke { db, .. } => db,
+    };
+    // A binding is checked before the database is touched.
+    if let TokenCommand::Create { role, user, .. } = command {
+        let user = user
+            .as_deref()
+            .map(crate::domain::ids::UserId::parse)
+            .transpose()?;
+        crate::auth::registry::check_binding(*role, user.as_ref())?;
+    }
+    let (store, writer) = crate::store::open::open_existing(&db.database_url).await?;
+    let result = token_on(command, store.as_ref()).await;
+    store.close().await;
+    drop(store);
+    // The writer commits what is queued, then stops.
+    let _ = writer.await;
+    result
+}
+
+async fn token_on(
+    command: &TokenCommand,
+    store: &dyn crate::store::Store,
+) -> Result<(), Box<dyn std::error::Error>> {
     match command {
         TokenCommand::Create {
-            role,
-            user,
-            name,
-            db,
+            role, user, name, ..
         } => {
             let user = user
                 .as_deref()
                 .map(crate::domain::ids::UserId::parse)
                 .transpose()?;
-            crate::auth::registry::check_binding(*role, user.as_ref())?;
             let issued = crate::auth::token::generate()?;
-            let mut conn = open_existing(&db.database_url).await?;
-            let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
-            let record = tokens::create(
-                &mut tx,
-                &crate::store::tokens::NewToken {
+            let record = store
+                .create_token(crate::store::tokens::NewToken {
                     id: issued.id.clone(),
                     name: name.as_str().to_string(),
                     role: *role,
                     user_id: user,
                     secret_hash: issued.hash,
                     created_at: crate::domain::timestamp::Timestamp::now(),
-                },
-            )
-            .await?;
-            tx.commit().await?;
-            conn.close().await?;
+                })
+                .await?;
             println!(
                 "id:    {}\nrole:  {}\ntoken: {}",
                 record.id,
@@ -318,13 +339,12 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
             );
             eprintln!("The token is shown only now; store it safely.");
         }
-        TokenCommand::List { db } => {
-            let mut conn = open_existing(&db.database_url).await?;
+        TokenCommand::List { .. } => {
             println!(
                 "{:<14} {:<10} {:<24} {:<26} {:<26} name",
                 "id", "role", "user", "created_at", "revoked_at"
             );
-            for t in tokens::list(&mut conn).await? {
+            for t in store.list_tokens().await? {
                 println!(
                     "{:<14} {:<10} {:<24} {:<26} {:<26} {}",
                     t.id,
@@ -336,16 +356,9 @@ pub async fn token(command: &TokenCommand) -> Result<(), Box<dyn std::error::Err
                     t.name
                 );
             }
-            conn.close().await?;
         }
-        TokenCommand::Revoke { id, db } => {
-            let mut conn = open_existing(&db.database_url).await?;
-            let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
-            let revoked =
-                tokens::revoke(&mut tx, id, &crate::domain::timestamp::Timestamp::now()).await?;
-            tx.commit().await?;
-            conn.close().await?;
-            if !revoked {
+        TokenCommand::Revoke { id, .. } => {
+            if !store.revoke_token(id).await? {
                 return Err(format!("no active token has id {id:?}").into());
             }
             println!("revoked {id}");

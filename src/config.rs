@@ -41,7 +41,8 @@ pub struct ServeArgs {
     /// Address to listen on; port 0 picks a free port (the bound address is logged).
     #[arg(long, env = "TACTICIAN_LISTEN", default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
-    /// Database URL; the file is created and migrated on start.
+    /// Database URL: `sqlite://path` (the file is created) or `postgres://…` (TLS by its
+    /// `sslmode`); migrated on start.
     #[arg(
         long,
         env = "TACTICIAN_DATABASE_URL",
@@ -197,9 +198,19 @@ pub struct ServeArgs {
     /// stored at start, and a start without it revokes it.
     #[arg(long, env = "TACTICIAN_ADMIN_TOKEN", hide_env_values = true)]
     pub admin_token: Option<String>,
-    /// Reader connections to the database.
+    /// How often an API process polls the database for models published, and users erased,
+    /// by other processes, ms (PostgreSQL also notifies it sooner).
+    #[arg(long, env = "TACTICIAN_POLL_INTERVAL_MS", default_value_t = 250,
+        value_parser = clap::value_parser!(u64).range(10..=60_000))]
+    pub poll_interval_ms: u64,
+    /// Reader connections to a SQLite database.
     #[arg(long, env = "TACTICIAN_DB_READERS", default_value_t = 4)]
     pub db_readers: u32,
+    /// Connections to a PostgreSQL database, per process (at least 2: the feedback writer
+    /// holds one while it commits).
+    #[arg(long, env = "TACTICIAN_DB_POOL_SIZE", default_value_t = 10,
+        value_parser = clap::value_parser!(u32).range(2..=1000))]
+    pub db_pool_size: u32,
 
     /// Exploration and the safety envelope.
     #[command(flatten)]
@@ -363,36 +374,4 @@ pub fn secs_as_millis(secs: u64) -> i64 {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_batch_wait_is_at_most_a_second() {
-        let wait = |v: &str| {
-            ServeArgs::parse_from(["tactician", "--write-batch-wait-ms", v])
-                .map(|a| a.write_batch_wait_ms)
-        };
-        assert_eq!(ServeArgs::defaults().write_batch_wait_ms, 10);
-        assert_eq!(wait("0").ok(), Some(0));
-        assert_eq!(wait("1000").ok(), Some(1000));
-        let refused = wait("1001")
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(refused.contains("--write-batch-wait-ms"), "{refused}");
-    }
-
-    #[test]
-    fn settings_in_seconds_or_ms_saturate_instead_of_wrapping() {
-        assert_eq!(secs_as_millis(86_400), 86_400_000);
-        assert_eq!(secs_as_millis(u64::MAX), i64::MAX);
-        assert_eq!(millis(u64::MAX), i64::MAX);
-        let args = ServeArgs::parse_from([
-            "tactician",
-            "--retrain-max-delay-ms",
-            "18446744073709551615",
-        ]);
-        let worker = args.expect("parses").worker().expect("valid");
-        assert_eq!(worker.timing.max_delay_ms, i64::MAX);
-    }
-}
+mod tests;

@@ -93,8 +93,11 @@ fn main() -> std::process::ExitCode {
         }
         Command::Migrate(args) => runtime().and_then(|rt| {
             rt.block_on(async {
-                let version = tactician::store::sqlite::migrate(&args.db.database_url).await?;
-                println!("migrated {} (SQLite {version})", args.db.database_url);
+                let engine = tactician::store::open::migrate(&args.db.database_url).await?;
+                println!(
+                    "migrated {} ({engine})",
+                    tactician::store::open::redacted(&args.db.database_url)
+                );
                 Ok(())
             })
         }),

@@ -201,6 +201,22 @@ fn routes() -> [(&'static str, MethodRouter<AppState>); 17] {
     ]
 }
 
+/// Which routes a process serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Surface {
+    /// Every route (`--role all` and `api`).
+    Api,
+    /// Only liveness, readiness and metrics (`--role worker`), for health checks and
+    /// scraping.
+    Operations,
+}
+
+impl Surface {
+    fn serves(self, template: &str) -> bool {
+        self == Self::Api || ["/healthz", "/readyz", "/metrics"].contains(&template)
+    }
+}
+
 /// Every route template, as metrics label it.
 pub fn route_templates() -> Vec<&'static str> {
     routes().into_iter().map(|(template, _)| template).collect()
@@ -209,7 +225,7 @@ pub fn route_templates() -> Vec<&'static str> {
 /// Every route behind its own [`edge::Edge`] (load shedding, auth, timeout, metrics),
 /// problem+json for unknown routes and methods, and CORS when origins are configured. Body
 /// limits are the [`extract::RawJson`] type's.
-pub fn router(state: AppState, settings: &EdgeSettings) -> Router {
+pub fn router(state: AppState, settings: &EdgeSettings, surface: Surface) -> Router {
     let edge = edge::Edge::new(
         state.clone(),
         settings.max_concurrent_requests,
@@ -217,6 +233,7 @@ pub fn router(state: AppState, settings: &EdgeSettings) -> Router {
     );
     let api = routes()
         .into_iter()
+        .filter(|(template, _)| surface.serves(template))
         .fold(Router::new(), |api, (template, methods)| {
             let guard = edge.at(template);
             let methods = methods.fallback(move |State(state): State<AppState>, request| {

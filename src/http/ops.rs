@@ -24,8 +24,13 @@ pub struct Health {
 pub struct Ready {
     /// `ready`.
     pub status: String,
-    /// The SQLite library the driver links.
-    pub sqlite_version: String,
+    /// The database engine: `sqlite` or `postgresql`.
+    pub database: String,
+    /// The SQLite library the driver links, or the PostgreSQL server's version.
+    pub database_version: String,
+    /// The SQLite library the driver links (SQLite only; `database_version` says the same).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sqlite_version: Option<String>,
     /// Migrations applied to the database.
     pub migrations_applied: i64,
     /// Migrations this build embeds.
@@ -59,7 +64,9 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiErr
     }
     Ok(Json(Ready {
         status: "ready".into(),
-        sqlite_version: r.sqlite_version,
+        database: r.engine.to_string(),
+        sqlite_version: (r.engine == "sqlite").then(|| r.version.clone()),
+        database_version: r.version,
         migrations_applied: r.migrations_applied,
         migrations_expected: r.migrations_expected,
         models_loaded: state.cache.is_warm(),

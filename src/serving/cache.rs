@@ -153,6 +153,19 @@ impl PolicyCache {
         }
     }
 
+    /// Forgets every personal model but those of `users`: after a reload of every published
+    /// model, what is not among them was erased.
+    pub fn retain_users(&self, users: &[UserId]) {
+        let keep: HashSet<UserKey> = users.iter().map(|u| self.key(u.as_str())).collect();
+        for shard in &self.shards {
+            shard
+                .write()
+                .unwrap_or_else(|p| p.into_inner())
+                .retain(|key, _| keep.contains(key));
+        }
+        self.generation.fetch_add(1, Ordering::AcqRel);
+    }
+
     /// Every published model is loaded: from now on a miss means "none".
     pub fn mark_warm(&self) {
         self.warm.store(true, Ordering::Release);
@@ -243,6 +256,19 @@ mod tests {
             version,
             policy: Model::Paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
         }
+    }
+
+    #[test]
+    fn retaining_users_forgets_every_other_model() {
+        let cache = PolicyCache::default();
+        let users: Vec<UserId> = ["a", "b", "c"].map(|u| UserId::parse(u).unwrap()).into();
+        for u in &users {
+            cache.load(u, served(1));
+        }
+        cache.retain_users(&users[1..2]);
+        assert_eq!(cache.len(), 1);
+        assert_eq!(cache.personal("b"), Lookup::Hit(served(1)));
+        assert_ne!(cache.personal("a"), Lookup::Hit(served(1)));
     }
 
     #[test]

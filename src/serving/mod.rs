@@ -8,3 +8,4 @@ pub mod decide;
 pub mod decision_id;
 pub mod envelope;
 pub mod exploration;
+pub mod follow;

@@ -26,8 +26,10 @@ pub trait Database: Send + Sync {
 /// What readiness reports.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Readiness {
-    /// The SQLite library version the driver links.
-    pub sqlite_version: String,
+    /// `sqlite` or `postgresql`.
+    pub engine: &'static str,
+    /// The SQLite library the driver links, or the PostgreSQL server's version.
+    pub version: String,
     /// Migrations applied.
     pub migrations_applied: i64,
     /// Migrations this build embeds.
@@ -37,16 +39,27 @@ pub struct Readiness {
 /// This process's hold on a database's retraining worker, see [`Database::lock_worker`]:
 /// while it lives no other holder's worker runs on the same database. Dropping it (or the
 /// process ending) releases it.
-#[derive(Debug)]
 pub struct WorkerLock {
-    /// The locked file; `None` for a database no other process can open.
-    _held: Option<std::fs::File>,
+    /// What holds the lock (a locked file, a database session); `None` for a database no
+    /// other process can open.
+    _held: Option<std::sync::Mutex<Box<dyn Send>>>,
+}
+
+impl std::fmt::Debug for WorkerLock {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WorkerLock")
+            .field("shared", &self._held.is_some())
+            .finish()
+    }
 }
 
 impl WorkerLock {
-    /// A lock held on `file`, released when the file is closed.
-    pub fn held(file: std::fs::File) -> Self {
-        Self { _held: Some(file) }
+    /// A lock held by `holder` (a locked file, a session holding an advisory lock), released
+    /// when it is dropped.
+    pub fn held(holder: impl Send + 'static) -> Self {
+        Self {
+            _held: Some(std::sync::Mutex::new(Box::new(holder))),
+        }
     }
 
     /// The lock of a database that only this process can open (in memory).

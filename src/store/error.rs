@@ -40,6 +40,9 @@ pub enum StoreError {
     /// The writer task has stopped (shutdown).
     #[error("the store is shutting down")]
     Closed,
+    /// The store's settings name nothing it can open (a database URL of no known engine).
+    #[error("{0}")]
+    Settings(String),
 }
 
 impl StoreError {

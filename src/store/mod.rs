@@ -10,23 +10,33 @@
 //! - [`demonstrations`]: the users' test sets.
 //! - [`tokens`]: API tokens.
 //! - [`exploration`]: the fleet-wide exploration switch.
+//! - [`changes`]: the change log other processes follow.
 //!
 //! Each of those modules declares one role trait; [`Store`] is all of them, and is what the
 //! HTTP layer and the worker hold. [`sqlite::SqliteStore`] is the embedded implementation,
 //! organised the same way. Committed changes that the serving path must see (a published
 //! model, an erased user) are reported in commit order to a [`ChangeSink`].
 
+pub(crate) mod append_outcome;
+pub mod changes;
+pub mod commit_window;
+#[cfg(test)]
+pub mod conformance;
 pub mod database;
 pub mod demonstrations;
 pub mod error;
 pub mod exploration;
 pub mod feedback;
 pub mod models;
+pub mod open;
 pub mod population;
+pub mod postgres;
+pub(crate) mod rows;
 pub mod sqlite;
 pub mod tokens;
 pub mod users;
 
+pub use changes::ChangeFeed;
 pub use database::Database;
 pub use demonstrations::Demonstrations;
 pub use error::StoreError;
@@ -50,6 +60,7 @@ pub trait Store:
     + Demonstrations
     + Tokens
     + ExplorationSwitch
+    + ChangeFeed
 {
 }
 
@@ -62,6 +73,7 @@ impl<T> Store for T where
         + Demonstrations
         + Tokens
         + ExplorationSwitch
+        + ChangeFeed
 {
 }
 

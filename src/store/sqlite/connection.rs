@@ -13,10 +13,11 @@ use super::group_commit::{Applied, WriteJob};
 use super::worker_lock;
 use crate::store::database::{Readiness, WorkerLock};
 use crate::store::error::During;
+use crate::store::open::ExistingError;
 use crate::store::{Database, StoreError};
 
 /// The migrations, embedded in the binary.
-pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/sqlite");
 
 /// The settings every connection shares.
 pub(super) fn options(url: &str) -> Result<SqliteConnectOptions, StoreError> {
@@ -72,30 +73,6 @@ pub(super) async fn direct_connection(url: &str) -> Result<SqliteConnection, Sto
     options(url)?.connect().await.during("opening the database")
 }
 
-/// Why a command that works on an existing database (`tactician token`, `tactician backup`)
-/// cannot use the one at a URL. Only `serve` and `migrate` create or migrate a database.
-#[derive(Debug, thiserror::Error)]
-pub enum ExistingError {
-    /// No file at the URL.
-    #[error("no database at {0}: `tactician serve` or `tactician migrate` creates one")]
-    Missing(String),
-    /// The file's migrations are not this binary's.
-    #[error(
-        "the database at {url} has migrations {applied:?}, this binary has 1 to {expected}: migrate it with `tactician migrate` (or use the binary that matches it)"
-    )]
-    Migrations {
-        /// The database.
-        url: String,
-        /// The versions applied to it.
-        applied: Vec<i64>,
-        /// The newest version this binary has.
-        expected: i64,
-    },
-    /// The database could not be read.
-    #[error(transparent)]
-    Store(#[from] StoreError),
-}
-
 /// A connection to the existing database at `url`, whose migrations are exactly this
 /// binary's; nothing is created or migrated.
 pub async fn open_existing(url: &str) -> Result<SqliteConnection, ExistingError> {
@@ -111,17 +88,9 @@ pub async fn open_existing(url: &str) -> Result<SqliteConnection, ExistingError>
     .fetch_all(&mut conn)
     .await
     .unwrap_or_default();
-    let ours: Vec<(i64, Vec<u8>)> = MIGRATOR
-        .iter()
-        .map(|m| (m.version, m.checksum.to_vec()))
-        .collect();
-    if applied != ours {
+    if let Err(e) = ExistingError::unless_migrated(url, &MIGRATOR, applied) {
         conn.close().await.during("closing the database")?;
-        return Err(ExistingError::Migrations {
-            url: url.to_string(),
-            applied: applied.into_iter().map(|(v, _)| v).collect(),
-            expected: ours.last().map_or(0, |(v, _)| *v),
-        });
+        return Err(e);
     }
     Ok(conn)
 }
@@ -178,7 +147,8 @@ impl Database for SqliteStore {
         .await
         .during("checking readiness")?;
         Ok(Readiness {
-            sqlite_version: row.try_get(0)?,
+            engine: "sqlite",
+            version: row.try_get(0)?,
             migrations_applied: row.try_get(1)?,
             migrations_expected: MIGRATOR.iter().count() as i64,
         })

@@ -6,11 +6,11 @@ use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
-use super::rows;
 use crate::domain::ids::UserId;
 use crate::learn::Demonstration;
 use crate::store::demonstrations::{NewDemonstration, StoredDemonstration};
 use crate::store::error::During;
+use crate::store::rows;
 use crate::store::{Appended, Change, Demonstrations, StoreError};
 
 /// Appends a demonstration, or tells a retry (the same fields) from a conflict.
@@ -129,6 +129,6 @@ impl Demonstrations for SqliteStore {
                 .fetch_all(&self.pool)
                 .await
                 .during("listing users with demonstrations")?;
-        rows.iter().map(|r| rows::user_id(r, 0)).collect()
+        rows.iter().map(|r| rows::user_id(r, "user_id")).collect()
     }
 }

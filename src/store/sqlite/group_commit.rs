@@ -18,8 +18,8 @@ use sqlx::{Connection, SqliteConnection};
 use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
 
-use super::commit_window::{CommitWindow, Since, gather};
 use super::feedback::append;
+use crate::store::commit_window::{CommitWindow, Since, gather};
 use crate::store::error::During;
 use crate::store::feedback::{NewFeedback, StoredFeedback};
 use crate::store::{Appended, Change, ChangeSink, StoreError};
@@ -316,7 +316,11 @@ async fn apply_batch(
     for request in batch.iter_mut() {
         if let Request::Job(job) = request {
             let operation = job.operation();
-            changes.push(job.apply(conn).await.during(operation)?);
+            let applied = job.apply(conn).await.during(operation)?;
+            super::changes::log(conn, &applied)
+                .await
+                .during("logging a change")?;
+            changes.push(applied);
         }
     }
     if !committed {

@@ -5,16 +5,16 @@
 //! - `feedback`: the feedback log (its append run in `feedback/append.rs`).
 //! - `models`, `users`, `population`, `demonstrations`, [`tokens`]: the other capabilities,
 //!   each with its SQL, its write jobs and its tests.
-//! - `group_commit`: the single writer that runs every write job; `commit_window`: when it
-//!   closes a batch.
-//! - `rows`: decoding stored rows; `worker_lock`: one worker per database file.
+//! - `group_commit`: the single writer that runs every write job (its batches close by
+//!   [`crate::store::commit_window`]).
+//! - `worker_lock`: one worker per database file.
 //!
 //! WAL mode so readers never block the writer; `synchronous=FULL` so a commit is on disk
 //! before a request is answered; a busy timeout for other processes (backups, the CLI); and
 //! foreign keys on so erasure cascades. Reads use a small pool; all writes go through the
 //! group-commit writer.
 
-mod commit_window;
+mod changes;
 pub mod connection;
 mod demonstrations;
 mod exploration;
@@ -22,7 +22,7 @@ mod feedback;
 mod group_commit;
 mod models;
 mod population;
-mod rows;
+
 #[cfg(test)]
 pub mod test_support;
 pub mod tokens;
@@ -35,7 +35,7 @@ use std::time::Duration;
 use sqlx::ConnectOptions;
 use sqlx::sqlite::{SqlitePool, SqlitePoolOptions};
 
-pub use connection::{ExistingError, backup, migrate, open_existing};
+pub use connection::{backup, migrate, open_existing};
 
 use crate::store::{ChangeSink, StoreError};
 use group_commit::{WriteJob, WriterHandle};
@@ -78,7 +78,7 @@ impl SqliteStore {
             conn,
             sink,
             settings.max_batch.max(1),
-            commit_window::CommitWindow::new(settings.batch_wait),
+            crate::store::commit_window::CommitWindow::new(settings.batch_wait),
             on_batch,
         );
         Ok((Self { pool, writer }, task))

@@ -7,12 +7,12 @@ use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
-use super::rows;
 use crate::domain::ids::UserId;
 use crate::learn::Demonstration;
 use crate::learn::gate::Verdict;
 use crate::store::error::During;
 use crate::store::models::{GateRecord, GateRecorded, ServedPolicy, UserModelRow, VersionRow};
+use crate::store::rows;
 use crate::store::{Change, Models, StoreError};
 
 /// Versions kept per user (the active one is kept regardless).
@@ -266,39 +266,5 @@ impl Models for SqliteStore {
                 ))
             })
             .collect()
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::store::sqlite::test_support::{event, temp_store};
-    use crate::store::{FeedbackLog, Users};
-
-    /// A user's state row comes with its first gate run; before it, the user is listed and
-    /// described from the users table alone.
-    #[tokio::test]
-    async fn a_user_without_a_gate_run_yet_is_listed_and_described() {
-        let dir = tempfile::tempdir().unwrap();
-        let (store, _writer) = temp_store(&dir).await;
-        store.append_feedback(event("u1", "e1", 10)).await.unwrap();
-        let user = UserId::parse("u1").unwrap();
-        let model = store
-            .user_model(&user)
-            .await
-            .unwrap()
-            .expect("the user exists");
-        assert_eq!(model.feedback_events, 1);
-        assert!(model.pending_retrain);
-        assert_eq!(model.gate, None);
-        assert_eq!(model.active, None);
-        assert_eq!(model.latest, None);
-        let listed = store.users(None, 10).await.unwrap();
-        assert_eq!(listed.len(), 1);
-        assert_eq!(listed[0].user_id, user);
-        assert_eq!(listed[0].feedback_events, 1);
-        assert_eq!(listed[0].gate, None);
-        let unknown = UserId::parse("nobody").unwrap();
-        assert!(store.user_model(&unknown).await.unwrap().is_none());
     }
 }

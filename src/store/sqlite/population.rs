@@ -7,7 +7,6 @@ use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
-use super::rows;
 use crate::domain::ids::UserId;
 use crate::learn::Feedback;
 use crate::learn::gate::Verdict;
@@ -16,6 +15,7 @@ use crate::store::models::ServedPolicy;
 use crate::store::population::{
     PopulationInput, PopulationRecord, PopulationRow, PopulationVersion,
 };
+use crate::store::rows;
 use crate::store::{Change, PopulationModels, StoreError};
 
 /// Records a population candidate, published when it passed.
@@ -82,7 +82,7 @@ impl PopulationModels for SqliteStore {
         rows.iter()
             .map(|r| {
                 Ok(PopulationInput {
-                    user_id: rows::user_id(r, 0)?,
+                    user_id: rows::user_id(r, "user_id")?,
                     covered_seq: r.try_get(1)?,
                 })
             })
@@ -189,60 +189,5 @@ impl PopulationModels for SqliteStore {
             out.latest = Some(v);
         }
         Ok(out)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::store::FeedbackLog;
-    use crate::store::sqlite::test_support::{event, temp_store};
-
-    /// The sample is at most `max` events of the inputs' covered feedback, in stored order,
-    /// the same on every read, and all of it when the pool is small enough.
-    #[tokio::test]
-    async fn the_sample_is_bounded_stable_ordered_and_covers_only_the_inputs() {
-        let dir = tempfile::tempdir().unwrap();
-        let (store, _writer) = temp_store(&dir).await;
-        for i in 0..300 {
-            let user = ["a", "b", "c"][i % 3];
-            store
-                .append_feedback(event(user, &format!("e{i}"), i as i64))
-                .await
-                .unwrap();
-        }
-        // a and b contribute, a only through seq 150; c does not.
-        let inputs = [
-            PopulationInput {
-                user_id: UserId::parse("a").unwrap(),
-                covered_seq: 150,
-            },
-            PopulationInput {
-                user_id: UserId::parse("b").unwrap(),
-                covered_seq: 300,
-            },
-        ];
-        let all = store.sampled_feedback(&inputs, 1_000, 7).await.unwrap();
-        assert_eq!(all.len(), 50 + 100);
-        let sample = store.sampled_feedback(&inputs, 40, 7).await.unwrap();
-        assert_eq!(sample.len(), 40);
-        assert_eq!(
-            sample,
-            store.sampled_feedback(&inputs, 40, 7).await.unwrap()
-        );
-        assert_ne!(
-            sample,
-            store.sampled_feedback(&inputs, 40, 8).await.unwrap()
-        );
-        let order: Vec<usize> = sample
-            .iter()
-            .map(|(id, _)| all.iter().position(|(a, _)| a == id).unwrap())
-            .collect();
-        assert!(order.windows(2).all(|w| w[0] < w[1]), "in stored order");
-        let from_a = sample.iter().filter(|(id, _)| id.starts_with("a/")).count();
-        assert!(
-            from_a > 0 && from_a < 40,
-            "both users are drawn from: {from_a} of a"
-        );
     }
 }

@@ -8,11 +8,11 @@ use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
-use super::rows;
 use crate::domain::ids::UserId;
 use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
 use crate::store::error::During;
+use crate::store::rows;
 use crate::store::tokens::{NewToken, TokenRecord};
 use crate::store::{StoreError, Tokens};
 

@@ -8,12 +8,12 @@ use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
-use super::rows;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::store::error::During;
 use crate::store::feedback::NewFeedback;
 use crate::store::models::{ServedPolicy, VersionRow};
+use crate::store::rows;
 use crate::store::users::{UserImport, UserSummaryRow};
 use crate::store::{Change, StoreError, Users};
 
@@ -197,12 +197,13 @@ impl WriteJob for ImportUser {
         if let Some((policy, report)) = &u.model {
             sqlx::query(
                 "INSERT OR REPLACE INTO model_versions (user_id, version, trained_at, published, verdict,
-                     reasons, feedback_events, consistency_ratio, policy, report)
-                 VALUES (?, 1, ?, 1, 'passed', '[\"imported\"]', ?, NULL, ?, ?)",
+                     reasons, feedback_events, consistency_ratio, learner, policy, report)
+                 VALUES (?, 1, ?, 1, 'passed', '[\"imported\"]', ?, NULL, ?, ?, ?)",
             )
             .bind(u.user_id.as_str())
             .bind(&at)
             .bind(u.feedback.len() as i64)
+            .bind(policy.learner().as_str())
             .bind(rows::to_json(policy))
             .bind(rows::to_json(report))
             .execute(&mut *conn)

@@ -15,29 +15,11 @@ use std::collections::{HashMap, HashSet};
 
 use sqlx::{Row, SqliteConnection};
 
-use super::stored_feedback;
+use crate::store::append_outcome::{self, Key, Known};
 use crate::store::feedback::{NewFeedback, StoredFeedback};
-use crate::store::sqlite::rows;
+use crate::store::rows;
 use crate::store::sqlite::users::{CREATE_USERS_SQL, NewUsers};
 use crate::store::{Appended, StoreError};
-
-type Key = (String, String);
-
-fn stored(f: &NewFeedback) -> StoredFeedback {
-    StoredFeedback {
-        event_id: f.event_id.to_string(),
-        user_id: f.user_id.to_string(),
-        decision_id: f.decision_id.clone(),
-        context: f.context,
-        action: f.action,
-        reward: f.reward,
-        propensity: f.propensity,
-        policy_source: f.policy_source,
-        model_version: f.model_version,
-        occurred_at: f.occurred_at,
-        received_at: f.received_at,
-    }
-}
 
 /// Opens the batch's transaction (unless `begun`: the caller opened it) and appends `run` in
 /// order. With `last`, nothing else follows in the batch and the run's script commits.
@@ -52,37 +34,20 @@ pub async fn append_run(
 ) -> Result<Vec<Appended<StoredFeedback>>, StoreError> {
     let added = write_run(conn, run, last, begun).await?;
     if added.count == run.len() {
-        return Ok(run.iter().map(|f| Appended::Created(stored(f))).collect());
+        return Ok(run
+            .iter()
+            .map(|f| Appended::Created(append_outcome::stored(f)))
+            .collect());
     }
-    let mut inserted = added_rows(conn, &added).await?;
-    // The row that went in for a key is the first of the run's events with that key and
-    // those fields; a later identical event is a duplicate of it.
-    let mut outcomes: Vec<Option<Appended<StoredFeedback>>> = run
-        .iter()
-        .map(|f| {
-            let key = (f.user_id.to_string(), f.event_id.to_string());
-            match inserted.get(&key) {
-                Some(fingerprint) if fingerprint[..] == f.fingerprint[..] => {
-                    inserted.remove(&key);
-                    Some(Appended::Created(stored(f)))
-                }
-                _ => None,
-            }
-        })
-        .collect();
-    let refused: Vec<&NewFeedback> = run
-        .iter()
-        .zip(&outcomes)
-        .filter(|(_, o)| o.is_none())
-        .map(|(f, _)| *f)
-        .collect();
-    if !refused.is_empty() {
-        let known = lookup(conn, &refused).await?;
-        for (o, f) in outcomes.iter_mut().zip(run).filter(|(o, _)| o.is_none()) {
-            *o = Some(known.refusal(f)?);
-        }
-    }
-    Ok(outcomes.into_iter().flatten().collect())
+    let inserted = added_rows(conn, &added).await?;
+    let outcomes = append_outcome::created(run, inserted);
+    let undecided = append_outcome::undecided(run, &outcomes);
+    let known = if undecided.is_empty() {
+        Known::default()
+    } else {
+        lookup(conn, &undecided).await?
+    };
+    known.decide(run, outcomes)
 }
 
 /// Feedback rows in one multi-row INSERT: 15 values a row, 1 000 rows stay far below
@@ -208,46 +173,6 @@ async fn added_rows(
     Ok(inserted)
 }
 
-/// What the refused events collided with in the database.
-#[derive(Default)]
-struct Known {
-    /// Stored events by (user, event id), with their fingerprints.
-    events: HashMap<Key, (Vec<u8>, StoredFeedback)>,
-    /// Redeemed decisions by (user, decision id), with the redeeming event id.
-    redeemed: HashMap<Key, String>,
-}
-
-impl Known {
-    /// Why `f` did not go in: its event id is stored (the same fields make it a duplicate,
-    /// others a conflict), or its decision was redeemed by another event.
-    fn refusal(&self, f: &NewFeedback) -> Result<Appended<StoredFeedback>, StoreError> {
-        let key = (f.user_id.to_string(), f.event_id.to_string());
-        if let Some((fingerprint, event)) = self.events.get(&key) {
-            return Ok(if f.is_retry_of(fingerprint) {
-                Appended::Duplicate(event.clone())
-            } else {
-                Appended::Conflict(format!(
-                    "event_id {} was already stored with other fields",
-                    f.event_id
-                ))
-            });
-        }
-        let redeemer = f
-            .decision_id
-            .as_ref()
-            .and_then(|d| self.redeemed.get(&(f.user_id.to_string(), d.clone())));
-        match redeemer {
-            Some(by) => Ok(Appended::Conflict(format!(
-                "the decision was already redeemed by event {by}"
-            ))),
-            None => Err(StoreError::corrupt(format!(
-                "event {} was neither stored nor refused",
-                f.event_id
-            ))),
-        }
-    }
-}
-
 /// One query for the stored events and redeemed decisions the refused events name.
 async fn lookup(
     conn: &mut SqliteConnection,
@@ -282,7 +207,7 @@ async fn lookup(
         let kind: String = row.try_get("kind")?;
         if kind == "event" {
             let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
-            let event = stored_feedback(&row)?;
+            let event = rows::stored_feedback(&row)?;
             known.events.insert(
                 (event.user_id.clone(), event.event_id.clone()),
                 (fingerprint, event),

@@ -12,14 +12,13 @@ use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
-use super::rows;
 use crate::domain::ids::{EventId, UserId};
-use crate::domain::policy_source::PolicySource;
 use crate::learn::Feedback;
 use crate::store::error::During;
 use crate::store::feedback::{
     LogRead, NewFeedback, PublishedModel, RetrainJob, StoredFeedback, TrainingData, UntrainedEvent,
 };
+use crate::store::rows;
 use crate::store::{Appended, FeedbackLog, StoreError};
 
 /// The untrained events in a range of the log: a walk of the feedback table's rowids, with
@@ -38,24 +37,6 @@ pub(super) const PENDING_SQL: &str = "WITH untrained(user_id) AS MATERIALIZED (S
              WHERE f.seq > (SELECT value FROM meta WHERE key = 'retrain_watermark')
                AND f.seq > COALESCE(s.trained_through, 0))
          SELECT COUNT(DISTINCT user_id) FROM untrained";
-
-/// A stored feedback row as the API returns it.
-pub(super) fn stored_feedback(row: &sqlx::sqlite::SqliteRow) -> Result<StoredFeedback, StoreError> {
-    let source: Option<String> = row.try_get("policy_source")?;
-    Ok(StoredFeedback {
-        event_id: row.try_get("event_id")?,
-        user_id: row.try_get("user_id")?,
-        decision_id: row.try_get("decision_id")?,
-        context: rows::context(row)?,
-        action: rows::action(row)?,
-        reward: rows::reward(row)?,
-        propensity: row.try_get("propensity")?,
-        policy_source: source.as_deref().and_then(PolicySource::parse),
-        model_version: row.try_get("model_version")?,
-        occurred_at: rows::timestamp(row, "occurred_at")?,
-        received_at: rows::timestamp(row, "received_at")?,
-    })
-}
 
 /// Moves the retrain watermark up to a seq, never down.
 struct AdvanceWatermark(i64);
@@ -220,7 +201,7 @@ impl FeedbackLog for SqliteStore {
         .fetch_optional(&self.pool)
         .await
         .during("reading a feedback event")?;
-        row.map(|r| Ok((stored_feedback(&r)?, r.try_get("fingerprint")?)))
+        row.map(|r| Ok((rows::stored_feedback(&r)?, r.try_get("fingerprint")?)))
             .transpose()
     }
 

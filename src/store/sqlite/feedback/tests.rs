@@ -1,74 +1,21 @@
-//! The feedback log's reads, the watermark, the append run and the migration of the marks
-//! table, against a real database file.
+//! What only the SQLite feedback log has, against a real database file: its query plans,
+//! the append run's transaction and incarnation counter, and the migration of the marks
+//! table. What every store does is the conformance suite's (`store::conformance::feedback`).
 
 use sqlx::ConnectOptions;
 
 use super::append;
 use super::{PENDING_SQL, UNTRAINED_SQL};
-use crate::domain::ids::UserId;
-use crate::store::feedback::{LogRead, NewFeedback, StoredFeedback};
+use crate::store::feedback::{LogRead, NewFeedback};
 use crate::store::sqlite::connection::{MIGRATOR, direct_connection, options};
 use crate::store::sqlite::test_support::{event, query_plan, store_at, temp_store};
-use crate::store::{Appended, FeedbackLog, Models, Users};
+use crate::store::{Appended, FeedbackLog};
 
 fn untrained(read: &LogRead) -> Vec<(i64, String, i64, i64)> {
     read.events
         .iter()
         .map(|e| (e.seq, e.user_id.to_string(), e.incarnation, e.received_ms))
         .collect()
-}
-
-/// The worker's schedule is built from this read alone: it must return every untrained
-/// event after a seq, in seq order, with its user's incarnation and receipt time, skip
-/// what a gate run covered, and read a long log in bounded pieces without a gap.
-#[tokio::test]
-async fn the_log_read_returns_untrained_events_in_order_in_bounded_pieces() {
-    let dir = tempfile::tempdir().unwrap();
-    let (store, _writer) = temp_store(&dir).await;
-    for (user, id, ms) in [
-        ("a", "e1", 10),
-        ("b", "e1", 20),
-        ("a", "e2", 30),
-        ("c", "e1", 40),
-    ] {
-        store.append_feedback(event(user, id, ms)).await.unwrap();
-    }
-    // b's only event was covered by a gate run.
-    sqlx::query("INSERT INTO user_state (user_id, trained_through) VALUES ('b', 2)")
-        .execute(&store.pool)
-        .await
-        .unwrap();
-    let all = store.untrained_feedback(0, 100).await.unwrap();
-    let expected = [
-        (1, "a".to_string(), 1, 10),
-        (3, "a".to_string(), 1, 30),
-        (4, "c".to_string(), 3, 40),
-    ];
-    assert_eq!(untrained(&all), expected);
-    assert_eq!((all.read_through, all.more), (4, false));
-
-    let first = store.untrained_feedback(0, 2).await.unwrap();
-    assert_eq!(untrained(&first), expected[..1]);
-    assert_eq!((first.read_through, first.more), (2, true));
-    let rest = store.untrained_feedback(2, 2).await.unwrap();
-    assert_eq!(untrained(&rest), expected[1..]);
-    assert_eq!((rest.read_through, rest.more), (4, false));
-    let none = store.untrained_feedback(4, 2).await.unwrap();
-    assert!(none.events.is_empty());
-    assert_eq!((none.read_through, none.more), (4, false));
-
-    // Waiting users are those with an untrained event; the model endpoint agrees.
-    assert_eq!(store.pending_retrains().await.unwrap(), 2);
-    let a = store
-        .user_model(&UserId::parse("a").unwrap())
-        .await
-        .unwrap();
-    assert!(a.unwrap().pending_retrain);
-    let b = store
-        .user_model(&UserId::parse("b").unwrap())
-        .await
-        .unwrap();
-    assert!(!b.unwrap().pending_retrain);
 }
 
 /// A database migrated from the marks table (before migration 0004) keeps its waiting
@@ -79,7 +26,7 @@ async fn an_older_database_with_retrain_marks_keeps_its_waiting_users() {
     let dir = tempfile::tempdir().unwrap();
     let old = dir.path().join("0003");
     std::fs::create_dir(&old).unwrap();
-    let ours = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations");
+    let ours = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations/sqlite");
     for m in MIGRATOR.iter().take(3) {
         let name = format!("{:04}_{}.sql", m.version, m.description.replace(' ', "_"));
         std::fs::copy(ours.join(&name), old.join(&name)).unwrap();
@@ -140,17 +87,6 @@ async fn an_older_database_with_retrain_marks_keeps_its_waiting_users() {
     }
 }
 
-/// The watermark starts at 0 in a new database and only moves up.
-#[tokio::test]
-async fn the_retrain_watermark_only_moves_up() {
-    let dir = tempfile::tempdir().unwrap();
-    let (store, _writer) = temp_store(&dir).await;
-    assert_eq!(store.retrain_watermark().await.unwrap(), 0);
-    store.advance_retrain_watermark(7).await.unwrap();
-    store.advance_retrain_watermark(3).await.unwrap();
-    assert_eq!(store.retrain_watermark().await.unwrap(), 7);
-}
-
 /// The worker reads the log after every retrain and the metrics count the waiting users
 /// on every scrape, so neither may read the whole feedback table: a range of rowids,
 /// key lookups for the rest.
@@ -171,101 +107,56 @@ async fn reading_the_log_and_counting_waiting_users_read_no_whole_table() {
     }
 }
 
-fn outcome(a: &Appended<StoredFeedback>) -> String {
-    match a {
-        Appended::Created(f) => format!("created {}/{}", f.user_id, f.event_id),
-        Appended::Duplicate(f) => format!("duplicate {}/{}", f.user_id, f.event_id),
-        Appended::Conflict(why) => format!("conflict: {why}"),
-        Appended::Refused(why) => format!("refused: {why}"),
-    }
-}
-
-async fn stored_events(conn: &mut sqlx::SqliteConnection) -> Vec<String> {
-    sqlx::query_as::<_, (String, String)>("SELECT user_id, event_id FROM feedback ORDER BY seq")
+/// The incarnations of the users on `conn`, by user id.
+async fn incarnations(conn: &mut sqlx::SqliteConnection) -> Vec<(String, i64)> {
+    sqlx::query_as("SELECT user_id, incarnation FROM users ORDER BY user_id")
         .fetch_all(conn)
         .await
         .unwrap()
-        .into_iter()
-        .map(|(user, event)| format!("{user}/{event}"))
-        .collect()
 }
 
-/// One run's outcomes are those of appending its events one by one, new users are
-/// numbered after the counter, and only the events that went in are stored.
+/// A run that ends its batch commits in its own script, one that does not leaves the
+/// transaction to the caller, and new users are numbered after the incarnation counter in
+/// the run's order. (What a run answers and stores, the same on every store, is the
+/// conformance suite's: `store::conformance::feedback`.)
 #[tokio::test]
-async fn a_feedback_run_appends_as_one_by_one_and_stores_only_new_events() {
+async fn a_feedback_run_commits_only_when_last_and_numbers_new_users_after_the_counter() {
     let dir = tempfile::tempdir().unwrap();
     let url = format!("sqlite://{}", dir.path().join("t.db").display());
     let mut conn = direct_connection(&url).await.unwrap();
     let mut other_fields = event("b", "e1", 20);
     other_fields.fingerprint = [9; 32];
-    let mut redeems = event("a", "e2", 30);
-    redeems.decision_id = Some("d1".into());
-    let mut redeems_again = event("a", "e33", 40);
-    redeems_again.decision_id = Some("d1".into());
+    // Retries and conflicts take the run's slower path, which tells them apart.
     let run = [
         event("a", "e1", 10),
         event("b", "e1", 20),
         event("a", "e1", 10),
-        redeems,
-        redeems_again,
         other_fields,
     ];
     let refs: Vec<&NewFeedback> = run.iter().collect();
     let outcomes = append::append_run(&mut conn, &refs, true, false)
         .await
         .unwrap();
+    assert_eq!(outcomes.len(), 4);
     // The last run of a batch committed: no transaction is left to commit.
     assert!(sqlx::query("COMMIT").execute(&mut conn).await.is_err());
-    let got: Vec<String> = outcomes.iter().map(outcome).collect();
     assert_eq!(
-        got,
-        [
-            "created a/e1",
-            "created b/e1",
-            "duplicate a/e1",
-            "created a/e2",
-            "conflict: the decision was already redeemed by event e2",
-            "conflict: event_id e1 was already stored with other fields",
-        ]
-    );
-    let users: Vec<(String, i64)> =
-        sqlx::query_as("SELECT user_id, incarnation FROM users ORDER BY user_id")
-            .fetch_all(&mut conn)
-            .await
-            .unwrap();
-    assert_eq!(users, [("a".into(), 1), ("b".into(), 2)]);
-    assert_eq!(
-        stored_events(&mut conn).await,
-        ["a/e1", "b/e1", "a/e2"],
-        "refused events store nothing"
+        incarnations(&mut conn).await,
+        [("a".into(), 1), ("b".into(), 2)]
     );
 
-    // A new user is numbered after the counter; an open run leaves the transaction to
-    // the caller.
-    // The refused retry between two new events uses up a seq of its own.
+    // An open run leaves the transaction to the caller.
     let run = [
         event("c", "e1", 50),
         event("a", "e1", 10),
         event("d", "e1", 60),
     ];
     let refs: Vec<&NewFeedback> = run.iter().collect();
-    let outcomes = append::append_run(&mut conn, &refs, false, false)
+    append::append_run(&mut conn, &refs, false, false)
         .await
         .unwrap();
     sqlx::query("COMMIT").execute(&mut conn).await.unwrap();
-    let got: Vec<String> = outcomes.iter().map(outcome).collect();
-    assert_eq!(got, ["created c/e1", "duplicate a/e1", "created d/e1"]);
-    assert_eq!(
-        stored_events(&mut conn).await,
-        ["a/e1", "b/e1", "a/e2", "c/e1", "d/e1"]
-    );
-    let new: Vec<(String, i64)> = sqlx::query_as(
-        "SELECT user_id, incarnation FROM users WHERE user_id IN ('c', 'd') ORDER BY user_id",
-    )
-    .fetch_all(&mut conn)
-    .await
-    .unwrap();
+    let new = &incarnations(&mut conn).await[2..];
     assert_eq!(new, [("c".into(), 3), ("d".into(), 4)]);
 
     // A run whose events all go in is answered from the count alone.
@@ -274,13 +165,13 @@ async fn a_feedback_run_appends_as_one_by_one_and_stores_only_new_events() {
     let outcomes = append::append_run(&mut conn, &refs, true, false)
         .await
         .unwrap();
-    let got: Vec<String> = outcomes.iter().map(outcome).collect();
-    assert_eq!(got, ["created e/e1", "created c/e2"]);
-    let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM feedback WHERE seq > 0")
+    assert!(outcomes.iter().all(|o| matches!(o, Appended::Created(_))));
+    assert_eq!(incarnations(&mut conn).await[4], ("e".into(), 5));
+    let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM feedback")
         .fetch_one(&mut conn)
         .await
         .unwrap();
-    assert_eq!(stored, 7);
+    assert_eq!(stored, 6);
 }
 
 /// Counting a run's rows must read only the rows it just added, not walk an index.
@@ -298,46 +189,4 @@ async fn counting_a_run_reads_only_the_rows_it_added() {
         !plan.iter().any(|s| s.starts_with("SCAN feedback")),
         "{plan:#?}"
     );
-}
-
-/// Feedback on a decision issued before its user was erased is refused in the writer's
-/// transaction (so no erasure can slip between a check and the append); one issued after
-/// the erasure, or without a decision, is stored.
-#[tokio::test]
-async fn feedback_on_a_decision_issued_before_an_erasure_is_refused() {
-    let dir = tempfile::tempdir().unwrap();
-    let (store, _writer) = temp_store(&dir).await;
-    store
-        .append_feedback(event("gone", "e1", 10))
-        .await
-        .unwrap();
-    let before = crate::domain::timestamp::Timestamp::unix_ms_now() - 1_000;
-    assert!(
-        store
-            .erase_user(&UserId::parse("gone").unwrap())
-            .await
-            .unwrap()
-    );
-    let after = crate::domain::timestamp::Timestamp::unix_ms_now() + 1_000;
-    let redeem = |id: &str, issued: i64| NewFeedback {
-        issued_ms: Some(issued),
-        ..event("gone", id, 20)
-    };
-    let refused = store.append_feedback(redeem("e2", before)).await.unwrap();
-    assert!(
-        matches!(refused, Appended::Refused(_)),
-        "{}",
-        outcome(&refused)
-    );
-    assert!(
-        store.users(None, 10).await.unwrap().is_empty(),
-        "not re-created"
-    );
-    let later = store.append_feedback(redeem("e3", after)).await.unwrap();
-    assert_eq!(outcome(&later), "created gone/e3");
-    let plain = store
-        .append_feedback(event("gone", "e4", 30))
-        .await
-        .unwrap();
-    assert_eq!(outcome(&plain), "created gone/e4");
 }

@@ -1,0 +1,8 @@
+-- One row per erasure, so that a decision id issued before a user was erased cannot be
+-- redeemed after it. A row keeps the SHA-256 of the user id and the erasure time, nothing
+-- else; rows older than the decision lifetime are deleted.
+CREATE TABLE erasures (
+    user_hash BYTEA NOT NULL,
+    erased_ms BIGINT NOT NULL
+);
+CREATE INDEX erasures_by_user ON erasures (user_hash, erased_ms);

@@ -1,0 +1,296 @@
+//! Users' models in PostgreSQL: `model_versions` holds every trained candidate (the newest 50
+//! and the active one are kept), `user_state` the latest gate run, the active version and the
+//! seq the user is trained through.
+//!
+//! Unlike SQLite, PostgreSQL runs writes side by side, so a gate run locks its user's row
+//! before it reads the latest version: two runs for one user cannot both take the same
+//! version number, and an erasure waits for the run (or the run sees the user gone).
+
+use async_trait::async_trait;
+use sqlx::{PgConnection, Row};
+
+use super::{Applied, PostgresStore, WriteJob};
+use crate::domain::ids::UserId;
+use crate::learn::Demonstration;
+use crate::learn::gate::Verdict;
+use crate::store::error::During;
+use crate::store::models::{GateRecord, GateRecorded, ServedPolicy, UserModelRow, VersionRow};
+use crate::store::rows;
+use crate::store::{Change, Models, StoreError};
+
+/// Versions kept per user (the active one is kept regardless).
+pub(super) const VERSIONS_KEPT: i64 = 50;
+
+/// What [`Models::user_model`] and its helpers say they were doing when a read fails.
+const READING_MODEL: &str = "reading a user's model";
+
+/// The columns [`rows::version`] decodes.
+const VERSION_COLUMNS: &str = "version, trained_at, published, verdict, reasons, feedback_events, \
+     consistency_ratio, policy, report";
+
+/// Records a gate run: the candidate as a new version, published when it passed, and the
+/// user's state; nothing when the user was erased (or erased and re-created) meanwhile.
+struct RecordGate(GateRecord);
+
+#[async_trait]
+impl WriteJob for RecordGate {
+    type Output = GateRecorded;
+    const OPERATION: &'static str = "recording a gate run";
+
+    async fn apply(&self, conn: &mut PgConnection) -> Result<Applied<GateRecorded>, StoreError> {
+        let r = &self.0;
+        let user = r.job.user_id.as_str();
+        // The user's row is locked until the commit: a concurrent run for the same user waits
+        // here and then reads this run's latest version, and an erasure's DELETE waits for
+        // the commit (or, committed first, leaves no row: Gone). NO KEY UPDATE, not UPDATE,
+        // so feedback appends, whose foreign key checks take KEY SHARE, are not held up.
+        let state = sqlx::query(
+            "SELECT COALESCE(s.latest_version, 0) AS latest
+             FROM users u LEFT JOIN user_state s USING (user_id)
+             WHERE u.user_id = $1 AND u.incarnation = $2
+             FOR NO KEY UPDATE OF u",
+        )
+        .bind(user)
+        .bind(r.job.incarnation)
+        .fetch_optional(&mut *conn)
+        .await?;
+        let Some(state) = state else {
+            return Ok((GateRecorded::Gone, Vec::new()));
+        };
+        let latest: i64 = state.try_get("latest")?;
+        let passed = r.verdict == Verdict::Passed;
+        let mut changes = Vec::new();
+        let mut version = None;
+        if let Some((policy, report)) = &r.candidate {
+            let v = latest + 1;
+            version = Some(v);
+            sqlx::query(
+                "INSERT INTO model_versions (user_id, version, trained_at, published, verdict, reasons,
+                     feedback_events, consistency_ratio, learner, policy, report)
+                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)",
+            )
+            .bind(user)
+            .bind(v)
+            .bind(r.evaluated_at.to_rfc3339())
+            .bind(passed)
+            .bind(rows::verdict_name(r.verdict))
+            .bind(rows::to_json(&r.reasons))
+            .bind(r.feedback_events)
+            .bind(r.consistency_ratio)
+            .bind(policy.learner().as_str())
+            .bind(rows::to_json(policy))
+            .bind(rows::to_json(report))
+            .execute(&mut *conn)
+            .await?;
+            if passed {
+                changes.push(Change::Published {
+                    user_id: r.job.user_id.clone(),
+                    policy: ServedPolicy {
+                        version: v,
+                        policy: policy.clone(),
+                    },
+                });
+            }
+        }
+        let published_version = version.filter(|_| passed);
+        // The first gate run creates the state row. A version is the latest + 1, so the larger
+        // of the two is the new latest whether or not this run trained a candidate. The old
+        // row's columns are qualified: `excluded` is in scope as well.
+        sqlx::query(
+            "INSERT INTO user_state (user_id, active_version, latest_version, verdict, reasons,
+                 gate_passed, contributes, consistency_ratio, trained_through, evaluated_at, span)
+             VALUES ($1, $2, COALESCE($3, 0), $4, $5, $6, $7, $8, $9, $10, $11)
+             ON CONFLICT (user_id) DO UPDATE SET
+                 active_version = COALESCE(excluded.active_version, user_state.active_version),
+                 latest_version = GREATEST(user_state.latest_version, excluded.latest_version),
+                 verdict = excluded.verdict, reasons = excluded.reasons,
+                 gate_passed = excluded.gate_passed, contributes = excluded.contributes,
+                 consistency_ratio = excluded.consistency_ratio,
+                 trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at,
+                 span = excluded.span",
+        )
+        .bind(user)
+        .bind(published_version)
+        .bind(version)
+        .bind(rows::verdict_name(r.verdict))
+        .bind(rows::to_json(&r.reasons))
+        .bind(passed)
+        .bind(r.contributes)
+        .bind(r.consistency_ratio)
+        .bind(r.job.covered_seq)
+        .bind(r.evaluated_at.to_rfc3339())
+        .bind(r.span.as_ref().map(rows::to_json))
+        .execute(&mut *conn)
+        .await?;
+        if let Some(v) = version {
+            // Keep the newest VERSIONS_KEPT and the active one; a range of the primary key.
+            sqlx::query(
+                "DELETE FROM model_versions WHERE user_id = $1 AND version <= $2
+                   AND version IS DISTINCT FROM
+                       (SELECT active_version FROM user_state WHERE user_id = $1)",
+            )
+            .bind(user)
+            .bind(v - VERSIONS_KEPT)
+            .execute(&mut *conn)
+            .await?;
+        }
+        Ok((
+            GateRecorded::Recorded {
+                version,
+                published: published_version.is_some(),
+            },
+            changes,
+        ))
+    }
+}
+
+/// The user's candidate `version`, if it is kept.
+async fn version_at(
+    conn: &mut PgConnection,
+    user: &UserId,
+    version: i64,
+) -> Result<Option<VersionRow>, StoreError> {
+    let query =
+        format!("SELECT {VERSION_COLUMNS} FROM model_versions WHERE user_id = $1 AND version = $2");
+    let row = sqlx::query(sqlx::AssertSqlSafe(query))
+        .bind(user.as_str())
+        .bind(version)
+        .fetch_optional(&mut *conn)
+        .await
+        .during(READING_MODEL)?;
+    row.as_ref().map(rows::version).transpose()
+}
+
+/// A row of a query selecting `version` and `policy`, as served.
+fn served(row: &sqlx::postgres::PgRow) -> Result<ServedPolicy, StoreError> {
+    Ok(ServedPolicy {
+        version: row.try_get("version")?,
+        policy: rows::policy(row)?,
+    })
+}
+
+#[async_trait]
+impl Models for PostgresStore {
+    async fn record_gate(&self, record: GateRecord) -> Result<GateRecorded, StoreError> {
+        self.write(RecordGate(record)).await
+    }
+
+    async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError> {
+        // One snapshot for every read below, as SQLite's read transaction gives: under
+        // PostgreSQL's default READ COMMITTED each statement would see the commits made
+        // since the previous one, and the versions could disagree with the state row. A
+        // read-only REPEATABLE READ transaction never fails with a serialization error.
+        let mut tx = self
+            .pool
+            .begin_with("BEGIN ISOLATION LEVEL REPEATABLE READ, READ ONLY")
+            .await
+            .during(READING_MODEL)?;
+        let state = sqlx::query(
+            "SELECT s.active_version, COALESCE(s.latest_version, 0) AS latest_version, s.verdict,
+                    s.reasons, s.consistency_ratio, s.evaluated_at, s.span,
+                    (SELECT COUNT(*) FROM feedback f WHERE f.user_id = u.user_id) AS feedback_events,
+                    EXISTS (SELECT 1 FROM feedback f WHERE f.user_id = u.user_id
+                        AND f.seq > COALESCE(s.trained_through, 0)) AS pending
+             FROM users u LEFT JOIN user_state s USING (user_id) WHERE u.user_id = $1",
+        )
+        .bind(user.as_str())
+        .fetch_optional(&mut *tx)
+        .await
+        .during(READING_MODEL)?;
+        let Some(state) = state else {
+            return Ok(None);
+        };
+        let active_version: Option<i64> = state.try_get("active_version")?;
+        let latest_version: i64 = state.try_get("latest_version")?;
+        let active = match active_version {
+            Some(v) => version_at(&mut tx, user, v).await?,
+            None => None,
+        };
+        let latest = if latest_version > 0 {
+            version_at(&mut tx, user, latest_version).await?
+        } else {
+            None
+        };
+        let demos = sqlx::query(
+            "SELECT front_gap_m, rear_gap_m, rear_speed_kph, action FROM demonstrations
+             WHERE user_id = $1 ORDER BY seq",
+        )
+        .bind(user.as_str())
+        .fetch_all(&mut *tx)
+        .await
+        .during(READING_MODEL)?;
+        tx.commit().await.during(READING_MODEL)?;
+        let demonstrations = demos
+            .iter()
+            .map(|r| {
+                Ok(Demonstration {
+                    context: rows::context(r)?,
+                    action: rows::action(r)?,
+                })
+            })
+            .collect::<Result<Vec<_>, StoreError>>()?;
+        Ok(Some(UserModelRow {
+            feedback_events: state.try_get("feedback_events")?,
+            demonstrations,
+            pending_retrain: state.try_get("pending")?,
+            gate: rows::gate_state(&state)?,
+            active,
+            latest,
+        }))
+    }
+
+    async fn versions(
+        &self,
+        user: &UserId,
+        before: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<VersionRow>, StoreError> {
+        let query = format!(
+            "SELECT {VERSION_COLUMNS} FROM model_versions WHERE user_id = $1 AND version < $2
+             ORDER BY version DESC LIMIT $3"
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(query))
+            .bind(user.as_str())
+            .bind(before.unwrap_or(i64::MAX))
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await
+            .during("reading model versions")?;
+        rows.iter().map(rows::version).collect()
+    }
+
+    async fn active_policy(&self, user: &UserId) -> Result<Option<ServedPolicy>, StoreError> {
+        let row = sqlx::query(
+            "SELECT v.version, v.policy FROM user_state s
+             JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
+             WHERE s.user_id = $1",
+        )
+        .bind(user.as_str())
+        .fetch_optional(&self.pool)
+        .await
+        .during("reading a user's published model")?;
+        row.as_ref().map(served).transpose()
+    }
+
+    async fn active_policies(
+        &self,
+        after: Option<&UserId>,
+        limit: u32,
+    ) -> Result<Vec<(UserId, ServedPolicy)>, StoreError> {
+        // Pages follow the primary key's order (the database's collation, which need not be
+        // SQLite's byte order); the empty string sorts before every user id in any of them.
+        let rows = sqlx::query(
+            "SELECT s.user_id, v.version, v.policy FROM user_state s
+             JOIN model_versions v ON v.user_id = s.user_id AND v.version = s.active_version
+             WHERE s.user_id > $1 ORDER BY s.user_id LIMIT $2",
+        )
+        .bind(after.map_or("", UserId::as_str))
+        .bind(i64::from(limit))
+        .fetch_all(&self.pool)
+        .await
+        .during("reading published models")?;
+        rows.iter()
+            .map(|r| Ok((rows::user_id(r, "user_id")?, served(r)?)))
+            .collect()
+    }
+}

@@ -1,0 +1,194 @@
+//! Decoding stored rows into domain values, for both stores: each store's row type reads its
+//! columns through [`Columns`], and the decoding above it is shared. A row that fails to
+//! decode is reported as [`StoreError::Corrupt`], never a panic.
+
+use crate::domain::action::{Action, Reward};
+use crate::domain::context::Context;
+use crate::domain::ids::UserId;
+use crate::domain::policy_source::PolicySource;
+use crate::domain::timestamp::Timestamp;
+use crate::learn::gate::Verdict;
+use crate::learn::model::Model;
+use crate::learn::trainer::TrainingReport;
+use crate::store::StoreError;
+use crate::store::feedback::StoredFeedback;
+use crate::store::models::{GateState, VersionRow};
+
+/// A stored row's columns by name, in the types both schemas store them as: integers are
+/// 64-bit, reals double, timestamps and JSON text, flags 0/1 on SQLite and booleans on
+/// PostgreSQL.
+pub trait Columns {
+    /// A text column.
+    fn text(&self, column: &str) -> Result<String, StoreError>;
+    /// A nullable text column.
+    fn text_or_null(&self, column: &str) -> Result<Option<String>, StoreError>;
+    /// An integer column.
+    fn int(&self, column: &str) -> Result<i64, StoreError>;
+    /// A nullable integer column.
+    fn int_or_null(&self, column: &str) -> Result<Option<i64>, StoreError>;
+    /// A real column.
+    fn real(&self, column: &str) -> Result<f64, StoreError>;
+    /// A nullable real column.
+    fn real_or_null(&self, column: &str) -> Result<Option<f64>, StoreError>;
+    /// A blob column.
+    fn bytes(&self, column: &str) -> Result<Vec<u8>, StoreError>;
+    /// A flag column.
+    fn flag(&self, column: &str) -> Result<bool, StoreError>;
+}
+
+/// Implements [`Columns`] for a sqlx row type through `try_get`; `$flag` decodes a flag.
+macro_rules! columns_by_try_get {
+    ($row:ty, |$r:ident, $c:ident| $flag:expr) => {
+        impl $crate::store::rows::Columns for $row {
+            fn text(&self, column: &str) -> Result<String, $crate::store::StoreError> {
+                Ok(sqlx::Row::try_get(self, column)?)
+            }
+            fn text_or_null(
+                &self,
+                column: &str,
+            ) -> Result<Option<String>, $crate::store::StoreError> {
+                Ok(sqlx::Row::try_get(self, column)?)
+            }
+            fn int(&self, column: &str) -> Result<i64, $crate::store::StoreError> {
+                Ok(sqlx::Row::try_get(self, column)?)
+            }
+            fn int_or_null(&self, column: &str) -> Result<Option<i64>, $crate::store::StoreError> {
+                Ok(sqlx::Row::try_get(self, column)?)
+            }
+            fn real(&self, column: &str) -> Result<f64, $crate::store::StoreError> {
+                Ok(sqlx::Row::try_get(self, column)?)
+            }
+            fn real_or_null(&self, column: &str) -> Result<Option<f64>, $crate::store::StoreError> {
+                Ok(sqlx::Row::try_get(self, column)?)
+            }
+            fn bytes(&self, column: &str) -> Result<Vec<u8>, $crate::store::StoreError> {
+                Ok(sqlx::Row::try_get(self, column)?)
+            }
+            fn flag(&self, column: &str) -> Result<bool, $crate::store::StoreError> {
+                let ($r, $c) = (self, column);
+                $flag
+            }
+        }
+    };
+}
+
+columns_by_try_get!(sqlx::sqlite::SqliteRow, |row, column| Ok(
+    sqlx::Row::try_get::<i64, _>(row, column)? == 1
+));
+columns_by_try_get!(sqlx::postgres::PgRow, |row, column| Ok(sqlx::Row::try_get(
+    row, column
+)?));
+
+fn corrupt(what: impl std::fmt::Display) -> StoreError {
+    StoreError::corrupt(what)
+}
+
+pub fn context(row: &impl Columns) -> Result<Context, StoreError> {
+    let values = [
+        row.real("front_gap_m")?,
+        row.real("rear_gap_m")?,
+        row.real("rear_speed_kph")?,
+    ];
+    Context::new(values).map_err(|e| corrupt(format!("stored context {values:?}: {e:?}")))
+}
+
+pub fn action(row: &impl Columns) -> Result<Action, StoreError> {
+    let text = row.text("action")?;
+    Action::parse(&text).ok_or_else(|| corrupt(format!("stored action {text:?}")))
+}
+
+pub fn reward(row: &impl Columns) -> Result<Reward, StoreError> {
+    let value = row.int("reward")?;
+    Reward::from_i64(value).ok_or_else(|| corrupt(format!("stored reward {value}")))
+}
+
+/// The user id in `column`.
+pub fn user_id(row: &impl Columns, column: &str) -> Result<UserId, StoreError> {
+    UserId::parse_stored(&row.text(column)?).map_err(corrupt)
+}
+
+pub fn timestamp(row: &impl Columns, column: &str) -> Result<Timestamp, StoreError> {
+    Timestamp::parse(&row.text(column)?).map_err(corrupt)
+}
+
+pub fn verdict(text: &str) -> Result<Verdict, StoreError> {
+    serde_json::from_value(serde_json::Value::String(text.to_string()))
+        .map_err(|_| corrupt(format!("stored verdict {text:?}")))
+}
+
+pub fn verdict_name(v: Verdict) -> &'static str {
+    match v {
+        Verdict::Collecting => "collecting",
+        Verdict::Gated => "gated",
+        Verdict::Passed => "passed",
+    }
+}
+
+pub fn json<T: serde::de::DeserializeOwned>(
+    row: &impl Columns,
+    column: &str,
+) -> Result<T, StoreError> {
+    serde_json::from_str(&row.text(column)?).map_err(|e| corrupt(format!("stored {column}: {e}")))
+}
+
+pub fn to_json<T: serde::Serialize>(value: &T) -> String {
+    // Serialising our own plain data types to JSON cannot fail.
+    serde_json::to_string(value).unwrap_or_else(|_| "null".to_string())
+}
+
+pub fn policy(row: &impl Columns) -> Result<Model, StoreError> {
+    json(row, "policy")
+}
+
+pub fn version(row: &impl Columns) -> Result<VersionRow, StoreError> {
+    Ok(VersionRow {
+        version: row.int("version")?,
+        trained_at: timestamp(row, "trained_at")?,
+        published: row.flag("published")?,
+        verdict: verdict(&row.text("verdict")?)?,
+        reasons: json(row, "reasons")?,
+        feedback_events: row.int("feedback_events")?,
+        consistency_ratio: row.real_or_null("consistency_ratio")?,
+        policy: policy(row)?,
+        report: json::<TrainingReport>(row, "report")?,
+    })
+}
+
+/// The gate columns of `user_state`, absent before the first gate run.
+pub fn gate_state(row: &impl Columns) -> Result<Option<GateState>, StoreError> {
+    let Some(verdict_text) = row.text_or_null("verdict")? else {
+        return Ok(None);
+    };
+    let reasons = row.text_or_null("reasons")?;
+    let evaluated = row.text_or_null("evaluated_at")?;
+    Ok(Some(GateState {
+        verdict: verdict(&verdict_text)?,
+        reasons: serde_json::from_str(reasons.as_deref().unwrap_or("[]")).map_err(corrupt)?,
+        consistency_ratio: row.real_or_null("consistency_ratio")?,
+        span: row
+            .text_or_null("span")?
+            .map(|text| serde_json::from_str(&text).map_err(corrupt))
+            .transpose()?,
+        evaluated_at: Timestamp::parse(evaluated.as_deref().unwrap_or("")).map_err(corrupt)?,
+    }))
+}
+
+/// A stored feedback row as the API returns it.
+pub fn stored_feedback(row: &impl Columns) -> Result<StoredFeedback, StoreError> {
+    Ok(StoredFeedback {
+        event_id: row.text("event_id")?,
+        user_id: row.text("user_id")?,
+        decision_id: row.text_or_null("decision_id")?,
+        context: context(row)?,
+        action: action(row)?,
+        reward: reward(row)?,
+        propensity: row.real("propensity")?,
+        policy_source: row
+            .text_or_null("policy_source")?
+            .as_deref()
+            .and_then(PolicySource::parse),
+        model_version: row.int_or_null("model_version")?,
+        occurred_at: timestamp(row, "occurred_at")?,
+        received_at: timestamp(row, "received_at")?,
+    })
+}
