@@ -108,19 +108,19 @@ pub async fn run(
         )));
     }
 
-    // Started before the cache is warmed, so nothing published meanwhile is missed.
-    let follower = Follower::start(Arc::clone(&store), Arc::clone(&cache)).await?;
-    if let Some(p) = store.published_population().await? {
-        cache.load_population(p);
-    }
     let tracker = TaskTracker::new();
-    tracker.spawn(warm(Arc::clone(&store), Arc::clone(&cache)));
     if args.role != crate::config::ProcessRole::Worker {
+        // Started before the cache is warmed, so nothing published meanwhile is missed.
+        let follower = Follower::start(Arc::clone(&store), Arc::clone(&cache)).await?;
         tracker.spawn(follower.run(
             Duration::from_millis(args.poll_interval_ms),
             shutdown.clone(),
         ));
     }
+    if let Some(p) = store.published_population().await? {
+        cache.load_population(p);
+    }
+    tracker.spawn(warm(Arc::clone(&store), Arc::clone(&cache)));
     tracker.spawn(forget_erasures(
         Arc::clone(&store),
         crate::config::secs_as_millis(args.decision_ttl_secs),

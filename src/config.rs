@@ -203,6 +203,11 @@ pub struct ServeArgs {
     #[arg(long, env = "TACTICIAN_POLL_INTERVAL_MS", default_value_t = 250,
         value_parser = clap::value_parser!(u64).range(10..=60_000))]
     pub poll_interval_ms: u64,
+    /// How long a worker's claim on a user's retrain (or the population model's) lasts
+    /// unless renewed, s: a worker that dies holds its users this long.
+    #[arg(long, env = "TACTICIAN_LEASE_SECS", default_value_t = 30,
+        value_parser = clap::value_parser!(u64).range(2..=3600))]
+    pub lease_secs: u64,
     /// Reader connections to a SQLite database.
     #[arg(long, env = "TACTICIAN_DB_READERS", default_value_t = 4)]
     pub db_readers: u32,
@@ -328,6 +333,7 @@ impl ServeArgs {
             population_interval_ms: secs_as_millis(self.population_interval_secs),
             population_max_events: self.population_max_events.max(1),
             poll_interval: Duration::from_secs(1),
+            lease: Duration::from_secs(self.lease_secs),
         })
     }
 }

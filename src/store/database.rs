@@ -20,6 +20,8 @@ pub trait Database: Send + Sync {
     async fn decision_secret(&self) -> Result<Vec<u8>, StoreError>;
     /// Takes the database's worker lock, for as long as the returned guard lives: `None`
     /// while another holder (another process, or another store on the same file) has it.
+    /// SQLite keeps one worker per database file; on PostgreSQL every worker gets it, and
+    /// leases ([`crate::store::leases`]) share the users out.
     async fn lock_worker(&self) -> Result<Option<WorkerLock>, StoreError>;
 }
 

@@ -11,6 +11,7 @@
 //! - [`tokens`]: API tokens.
 //! - [`exploration`]: the fleet-wide exploration switch.
 //! - [`changes`]: the change log other processes follow.
+//! - [`leases`]: which worker retrains a user, or the population model, now.
 //!
 //! Each of those modules declares one role trait; [`Store`] is all of them, and is what the
 //! HTTP layer and the worker hold. [`sqlite::SqliteStore`] is the embedded implementation,
@@ -27,6 +28,7 @@ pub mod demonstrations;
 pub mod error;
 pub mod exploration;
 pub mod feedback;
+pub mod leases;
 pub mod models;
 pub mod open;
 pub mod population;
@@ -42,6 +44,7 @@ pub use demonstrations::Demonstrations;
 pub use error::StoreError;
 pub use exploration::ExplorationSwitch;
 pub use feedback::FeedbackLog;
+pub use leases::Leases;
 pub use models::Models;
 pub use population::PopulationModels;
 pub use tokens::Tokens;
@@ -61,6 +64,7 @@ pub trait Store:
     + Tokens
     + ExplorationSwitch
     + ChangeFeed
+    + Leases
 {
 }
 
@@ -74,6 +78,7 @@ impl<T> Store for T where
         + Tokens
         + ExplorationSwitch
         + ChangeFeed
+        + Leases
 {
 }
 

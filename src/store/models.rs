@@ -5,6 +5,7 @@ use async_trait::async_trait;
 
 use super::StoreError;
 use super::feedback::RetrainJob;
+use super::leases::Lease;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
@@ -69,6 +70,9 @@ pub struct GateRecord {
     pub span: Option<TrainingSpan>,
     /// When the gate ran.
     pub evaluated_at: Timestamp,
+    /// The lease the gate run was claimed under: the record is refused once another claim
+    /// moved the lease on. `None` records unfenced (one writer, as in tests and imports).
+    pub lease: Option<Lease>,
 }
 
 /// What recording a gate run did.
@@ -76,6 +80,8 @@ pub struct GateRecord {
 pub enum GateRecorded {
     /// The user was erased (or erased and re-created) meanwhile; nothing was written.
     Gone,
+    /// The lease was lost to another worker's claim; nothing was written.
+    LeaseLost,
     /// Recorded; the candidate's version and whether it was published.
     Recorded {
         /// The candidate's version, when one was trained.

@@ -4,6 +4,7 @@
 use async_trait::async_trait;
 
 use super::StoreError;
+use super::leases::Lease;
 use super::models::ServedPolicy;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
@@ -26,8 +27,9 @@ pub trait PopulationModels: Send + Sync {
         max: usize,
         seed: u64,
     ) -> Result<Vec<(String, Feedback)>, StoreError>;
-    /// Records a population candidate; publishes it when it passed.
-    async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError>;
+    /// Records a population candidate and returns its version; publishes it when it
+    /// passed. `None`, and nothing written, when its lease was lost.
+    async fn record_population(&self, record: PopulationRecord) -> Result<Option<i64>, StoreError>;
     /// The latest population candidate and the published one.
     async fn population_model(&self) -> Result<PopulationRow, StoreError>;
     /// The published population model alone, as the decision path and the prior use it.
@@ -62,6 +64,8 @@ pub struct PopulationRecord {
     pub report: TrainingReport,
     /// When.
     pub trained_at: Timestamp,
+    /// The population lease it was trained under; `None` records unfenced.
+    pub lease: Option<Lease>,
 }
 
 /// A stored population candidate.

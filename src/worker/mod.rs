@@ -16,6 +16,7 @@
 //! [`loop_count`]) train on `training_threads` dedicated, lower-priority threads (`pool.rs`),
 //! so at most that many trainings run at once and request threads never do CPU-heavy work.
 
+mod lease;
 mod pool;
 mod population;
 mod retrain;
@@ -62,6 +63,8 @@ pub enum Step {
         /// What happened.
         error: String,
     },
+    /// Another worker holds the user's lease, or already covered the events; nothing ran.
+    Elsewhere(UserId),
     /// The population model was retrained.
     Population {
         /// Its version.
@@ -85,7 +88,7 @@ impl Step {
             Step::UserGone(_) => RetrainOutcome::UserGone,
             Step::Failed { .. } => RetrainOutcome::Failed,
             Step::Population { .. } => RetrainOutcome::Population,
-            Step::Idle(_) => return None,
+            Step::Idle(_) | Step::Elsewhere(_) => return None,
         })
     }
 }
@@ -102,6 +105,8 @@ pub struct Worker {
     population: Mutex<population::PopulationState>,
     /// Where trainings run, below the request threads' priority.
     pool: TrainingPool,
+    /// This worker's name on the leases it holds: one per process.
+    owner: String,
 }
 
 /// A user's training seed: the base seed mixed with a stable hash of the user id.
@@ -154,6 +159,7 @@ impl Worker {
             scheduling: tokio::sync::Mutex::new(retrain::Scheduling::default()),
             population: Mutex::new(population::PopulationState::default()),
             pool,
+            owner: format!("worker-{}", uuid::Uuid::now_v7().simple()),
         })
     }
 

@@ -5,11 +5,13 @@
 
 use sha2::{Digest, Sha256};
 
+use super::lease::renewed;
 use super::{Step, Worker};
 use crate::domain::timestamp::Timestamp;
 use crate::learn::gate::judge_candidate;
 use crate::learn::selection::select;
 use crate::store::StoreError;
+use crate::store::leases::{Lease, lease_ms};
 use crate::store::population::{PopulationInput, PopulationRecord};
 
 /// Fewest contributors for a population model.
@@ -140,10 +142,40 @@ impl Worker {
             check.dealt_with = true;
             return Ok(PopulationCheck::NotDue(None));
         }
+        // One worker at a time trains it; the others find its candidate's fingerprint later.
+        let lease = self.settings.lease;
+        let Some(held) = self.store.claim_population(&self.owner, lease).await? else {
+            return Ok(PopulationCheck::NotDue(Some(
+                now.saturating_add(lease_ms(lease)),
+            )));
+        };
+        let renew = || self.store.renew_population(&held, lease);
+        let trained = renewed(
+            lease,
+            "population",
+            renew,
+            self.train_population(&inputs, print, &mut check, now, &held),
+        )
+        .await;
+        if let Err(e) = self.store.release_population(&held).await {
+            tracing::warn!(error = %e.chain(), "cannot release the population lease; it runs out");
+        }
+        trained
+    }
+
+    /// Samples, trains and records the population model under `held`.
+    async fn train_population(
+        &self,
+        inputs: &[PopulationInput],
+        print: Vec<u8>,
+        check: &mut Check<'_>,
+        now: i64,
+        held: &Lease,
+    ) -> Result<PopulationCheck, StoreError> {
         let events = self
             .store
             .sampled_feedback(
-                &inputs,
+                inputs,
                 self.settings.population_max_events,
                 self.settings.seed,
             )
@@ -187,8 +219,12 @@ impl Worker {
             policy: candidate.model,
             report: candidate.report,
             trained_at: Timestamp::now(),
+            lease: Some(held.clone()),
         };
-        let version = self.store.record_population(record).await?;
+        let Some(version) = self.store.record_population(record).await? else {
+            tracing::warn!("population lease lost while training; its candidate is dropped");
+            return Ok(PopulationCheck::NotDue(None));
+        };
         check.state().fingerprint = Some(print);
         check.dealt_with = true;
         tracing::info!(version, verdict = ?verdict, events, "population model retrained");

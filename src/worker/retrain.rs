@@ -3,6 +3,7 @@
 
 use std::time::{Duration, Instant};
 
+use super::lease::renewed;
 use super::schedule::{Claim, Schedule, Settled};
 use super::{Step, TrainingFailed, Worker, user_seed};
 use crate::domain::timestamp::Timestamp;
@@ -13,6 +14,7 @@ use crate::learn::selection::{Prior, select};
 use crate::learn::span::{Published, choose_span, recent_start};
 use crate::store::StoreError;
 use crate::store::feedback::RetrainJob;
+use crate::store::leases::{Lease, RetrainClaim, lease_ms};
 use crate::store::models::{GateRecord, GateRecorded};
 
 /// Longest back-off between retries of a failing user, ms.
@@ -42,10 +44,32 @@ impl Worker {
             Claim::Idle(next) => return Ok(Step::Idle(next)),
             Claim::Job(job) => job,
         };
-        let result = self.run_job(&job).await;
-        let outcome = match &result {
-            Ok(Step::Retrained { .. }) => Settled::Trained,
-            Ok(Step::UserGone(_)) => Settled::Gone,
+        let lease = self.settings.lease;
+        let claimed = self.store.claim_retrain(&job, &self.owner, lease).await;
+        let (result, elsewhere_until) = match claimed {
+            Ok(RetrainClaim::Claimed(held)) => {
+                let renew = || self.store.renew_retrain(&job, &held, lease);
+                let result = renewed(lease, "retrain", renew, self.run_job(&job, &held)).await;
+                if let Err(e) = self.store.release_retrain(&job, &held).await {
+                    tracing::warn!(user_id = %job.user_id, error = %e.chain(), "cannot release a retrain lease; it runs out");
+                }
+                // A record refused for a lost lease: the user is another worker's now.
+                let lost = Timestamp::unix_ms_now() + lease_ms(lease);
+                let until = matches!(result, Ok(Step::Elsewhere(_))).then_some(lost);
+                (result, until)
+            }
+            Ok(RetrainClaim::Held { until_ms }) => {
+                (Ok(Step::Elsewhere(job.user_id.clone())), Some(until_ms))
+            }
+            Ok(RetrainClaim::Trained) => (Ok(Step::Elsewhere(job.user_id.clone())), None),
+            Ok(RetrainClaim::Gone) => (Ok(Step::UserGone(job.user_id.clone())), None),
+            Err(e) => (Err(e), None),
+        };
+        let outcome = match (&result, elsewhere_until) {
+            (_, Some(retry_at_ms)) => Settled::Elsewhere { retry_at_ms },
+            // Another worker's gate run covered the events.
+            (Ok(Step::Retrained { .. } | Step::Elsewhere(_)), None) => Settled::Trained,
+            (Ok(Step::UserGone(_)), None) => Settled::Gone,
             // A failed training, or a store error before its verdict was recorded.
             _ => Settled::Failed {
                 retry_at_ms: Timestamp::unix_ms_now() + backoff_ms(job.attempts),
@@ -100,7 +124,7 @@ impl Worker {
         Ok(schedule.claim(Timestamp::unix_ms_now()))
     }
 
-    async fn run_job(&self, job: &RetrainJob) -> Result<Step, StoreError> {
+    async fn run_job(&self, job: &RetrainJob, lease: &Lease) -> Result<Step, StoreError> {
         let Some(data) = self.store.training_data(job).await? else {
             return Ok(Step::UserGone(job.user_id.clone()));
         };
@@ -189,6 +213,7 @@ impl Worker {
             candidate: outcome.candidate.map(|c| (c.model, c.report)),
             span: Some(span),
             evaluated_at: Timestamp::now(),
+            lease: Some(lease.clone()),
         };
         let steps = record.candidate.as_ref().map_or(0, |(_, r)| r.steps);
         let recorded = self.store.record_gate(record).await?;
@@ -201,6 +226,10 @@ impl Worker {
         );
         Ok(match recorded {
             GateRecorded::Gone => Step::UserGone(job.user_id.clone()),
+            GateRecorded::LeaseLost => {
+                tracing::warn!(user_id = %job.user_id, "lease lost while training; another worker retrains the user");
+                Step::Elsewhere(job.user_id.clone())
+            }
             GateRecorded::Recorded { version, published } => {
                 if contributes {
                     self.population_dirty();

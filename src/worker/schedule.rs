@@ -191,6 +191,7 @@ impl Schedule {
                     w.attempts = job.attempts.saturating_add(1);
                     w.retry_at_ms = retry_at_ms;
                 }
+                Settled::Elsewhere { retry_at_ms } => w.retry_at_ms = retry_at_ms,
             }
         }
         self.by_due
@@ -207,6 +208,12 @@ pub enum Settled {
     Gone,
     /// It failed; retry at this time, ms.
     Failed {
+        /// When.
+        retry_at_ms: i64,
+    },
+    /// Another worker holds the user's lease; look again at this time, ms (by then that
+    /// worker's gate run covers the events, or its lease ran out).
+    Elsewhere {
         /// When.
         retry_at_ms: i64,
     },

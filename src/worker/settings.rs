@@ -31,6 +31,9 @@ pub struct WorkerSettings {
     pub population_max_events: usize,
     /// Longest sleep when nothing is due, so feedback stored by another process is seen.
     pub poll_interval: Duration,
+    /// How long a claimed retrain is this worker's unless renewed (`store::leases`); it is
+    /// renewed every third of it while the training runs.
+    pub lease: Duration,
 }
 
 /// The retrain debounce: a user is retrained once their feedback has been quiet for

@@ -49,12 +49,18 @@ async fn lock_soon(store: &dyn Store) -> Option<WorkerLock> {
     }
 }
 
-/// One worker per database: while a store holds the lock, a second store on the same
-/// database (and a second ask of the first) gets `None`, a store on another database gets
-/// its own, and once the guard is dropped the second store gets it.
+/// On SQLite, one worker per database: while a store holds the lock, a second store on the
+/// same database (and a second ask of the first) gets `None`, a store on another database
+/// gets its own, and once the guard is dropped the second store gets it. On PostgreSQL every
+/// worker runs, sharing the users by leases: every store gets the lock.
 async fn a_second_store_waits_for_the_worker_lock_until_it_is_dropped(s: Subject) {
     let second = s.reopen().await;
     let held = s.store.lock_worker().await.unwrap().expect("free at first");
+    if s.engine == Engine::Postgres {
+        assert!(second.lock_worker().await.unwrap().is_some());
+        assert!(s.store.lock_worker().await.unwrap().is_some());
+        return;
+    }
     assert!(
         second.lock_worker().await.unwrap().is_none(),
         "held by the first"

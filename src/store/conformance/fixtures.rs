@@ -158,6 +158,7 @@ pub fn gate_run(job: RetrainJob, verdict: Verdict, candidate: Option<f64>) -> Ga
         candidate: candidate.map(|w| (model(w), report(0.875))),
         span: Some(span("e1", 20)),
         evaluated_at: Timestamp::from_unix_ms(10_000 + step),
+        lease: None,
         job,
     }
 }

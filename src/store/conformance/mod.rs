@@ -5,11 +5,13 @@
 //! behind; the PostgreSQL tests run when `TACTICIAN_TEST_POSTGRES_URL` names a server (CI
 //! sets it) and say they were skipped otherwise.
 
+mod changes;
 mod database;
 mod demonstrations;
 mod exploration;
 mod feedback;
 mod fixtures;
+mod leases;
 mod models;
 mod population;
 mod tokens;

@@ -161,6 +161,7 @@ fn candidate(verdict: Verdict, w: f64, at: i64) -> PopulationRecord {
         policy: model(w),
         report: report(0.75),
         trained_at: Timestamp::from_unix_ms(5_000 + at),
+        lease: None,
     }
 }
 
@@ -199,7 +200,12 @@ async fn a_passed_population_candidate_is_published_and_reported(s: Subject) {
     assert_eq!((empty.latest, empty.active), (None, None));
     assert_eq!(s.store.published_population().await.unwrap(), None);
     let record = candidate(Verdict::Passed, 0.25, 1);
-    let version = s.store.record_population(record.clone()).await.unwrap();
+    let version = s
+        .store
+        .record_population(record.clone())
+        .await
+        .unwrap()
+        .unwrap();
     let served = ServedPolicy {
         version,
         policy: model(0.25),
@@ -223,9 +229,15 @@ async fn a_gated_population_candidate_is_recorded_but_not_served(s: Subject) {
         .store
         .record_population(candidate(Verdict::Passed, 0.25, 1))
         .await
+        .unwrap()
         .unwrap();
     let gated = candidate(Verdict::Gated, 0.5, 2);
-    let second = s.store.record_population(gated.clone()).await.unwrap();
+    let second = s
+        .store
+        .record_population(gated.clone())
+        .await
+        .unwrap()
+        .unwrap();
     assert!(second > first, "{second} after {first}");
     let row = s.store.population_model().await.unwrap();
     assert_eq!(row.latest, Some(stored(&gated, second)));
@@ -235,7 +247,12 @@ async fn a_gated_population_candidate_is_recorded_but_not_served(s: Subject) {
     assert_eq!(reported(&s).len(), 1);
 
     let passed = candidate(Verdict::Passed, 0.75, 3);
-    let third = s.store.record_population(passed.clone()).await.unwrap();
+    let third = s
+        .store
+        .record_population(passed.clone())
+        .await
+        .unwrap()
+        .unwrap();
     assert!(third > second);
     let row = s.store.population_model().await.unwrap();
     assert_eq!(row.latest, Some(stored(&passed, third)));
@@ -249,14 +266,19 @@ async fn a_gated_population_candidate_is_recorded_but_not_served(s: Subject) {
 /// The published population model is kept however many candidates follow it.
 async fn the_published_population_model_is_kept_however_many_candidates_follow(s: Subject) {
     let record = candidate(Verdict::Passed, 0.25, 1);
-    let first = s.store.record_population(record.clone()).await.unwrap();
+    let first = s
+        .store
+        .record_population(record.clone())
+        .await
+        .unwrap()
+        .unwrap();
     let mut last = first;
     for i in 0..55 {
         let next = s
             .store
             .record_population(candidate(Verdict::Gated, 0.5, 2 + i))
             .await;
-        last = next.unwrap();
+        last = next.unwrap().unwrap();
     }
     let row = s.store.population_model().await.unwrap();
     assert_eq!(row.active, Some(stored(&record, first)));

@@ -56,10 +56,18 @@ async fn tokens_are_created_replaced_revoked_and_listed(s: Subject) {
     let replacement = NewToken {
         name: "rotated".into(),
         secret_hash: [9; 32],
+        created_at: crate::domain::timestamp::Timestamp::from_unix_ms(
+            admin.created_at.unix_ms() + 60_000,
+        ),
         ..admin.clone()
     };
     let stored = s.store.create_token(replacement.clone()).await.unwrap();
     assert_eq!(stored, record(&replacement));
+    assert_eq!(
+        listed(&*s.store).await[0],
+        record(&replacement),
+        "listed as it was replaced, its new creation time included"
+    );
     let again = token("hmi-u", Role::Hmi, Some("u"), 4);
     s.store.create_token(again.clone()).await.unwrap();
     let tokens = listed(&*s.store).await;

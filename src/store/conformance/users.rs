@@ -304,6 +304,18 @@ async fn an_import_with_a_model_stores_trained_events_and_publishes_version_1(s:
     assert_eq!(kept.context, existing.context, "left as it was");
     assert!(untrained(&*s.store).await.is_empty());
     assert_eq!(s.store.pending_retrains().await.unwrap(), 0);
+    // The same import again, every id stored already: the events stay trained.
+    let again = UserImport {
+        user_id: user("u"),
+        feedback: feedback.clone(),
+        model: Some((model(0.5), report(0.75))),
+        at: Timestamp::from_unix_ms(51_000),
+    };
+    s.store.import_user(again).await.unwrap();
+    assert!(
+        untrained(&*s.store).await.is_empty(),
+        "a re-import trains nothing new"
+    );
 
     s.store
         .append_feedback(event("u", "next", 60))

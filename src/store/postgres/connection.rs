@@ -1,5 +1,5 @@
 //! Connecting to PostgreSQL: the pool, the embedded migrations, and [`Database`] for the
-//! store (readiness, the decision secret shared by every process, the worker lock).
+//! store (readiness, the decision secret shared by every process).
 
 use std::str::FromStr;
 use std::time::Duration;
@@ -16,9 +16,6 @@ use crate::store::{Database, StoreError};
 
 /// The migrations, embedded in the binary; numbered as SQLite's.
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/postgres");
-
-/// The advisory lock key the retraining worker holds (`pg_try_advisory_lock`): "TACTWRKR".
-const WORKER_LOCK_KEY: i64 = 0x5441_4354_5752_4b52;
 
 /// The settings every connection shares: the URL's, with commits durable before they are
 /// acknowledged whatever the server's default (`synchronous_commit`).
@@ -136,23 +133,8 @@ impl Database for PostgresStore {
     }
 
     async fn lock_worker(&self) -> Result<Option<WorkerLock>, StoreError> {
-        // A session-level advisory lock on a connection of its own, outside the pool: the
-        // lock lives as long as that session, so it ends when the guard drops the
-        // connection or the process dies.
-        let mut conn = options_for_lock(&self.pool)
-            .connect()
-            .await
-            .during("connecting for the worker lock")?;
-        let locked: bool = sqlx::query_scalar("SELECT pg_try_advisory_lock($1)")
-            .bind(WORKER_LOCK_KEY)
-            .fetch_one(&mut conn)
-            .await
-            .during("taking the worker lock")?;
-        Ok(locked.then(|| WorkerLock::held(conn)))
+        // Any number of workers run on PostgreSQL: they share the users through leases
+        // (`leases.rs`), not one lock for the database.
+        Ok(Some(WorkerLock::unshared()))
     }
-}
-
-/// The pool's connection settings, for a connection of its own.
-fn options_for_lock(pool: &PgPool) -> PgConnectOptions {
-    (*pool.connect_options()).clone()
 }

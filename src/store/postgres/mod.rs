@@ -17,6 +17,7 @@ pub mod connection;
 mod demonstrations;
 mod exploration;
 mod feedback;
+mod leases;
 mod models;
 mod population;
 pub mod tokens;

@@ -40,6 +40,11 @@ impl WriteJob for RecordGate {
     async fn apply(&self, conn: &mut PgConnection) -> Result<Applied<GateRecorded>, StoreError> {
         let r = &self.0;
         let user = r.job.user_id.as_str();
+        if let Some(lease) = &r.lease
+            && !super::leases::holds_retrain(conn, user, lease).await?
+        {
+            return Ok((GateRecorded::LeaseLost, Vec::new()));
+        }
         // The user's row is locked until the commit: a concurrent run for the same user waits
         // here and then reads this run's latest version, and an erasure's DELETE waits for
         // the commit (or, committed first, leaves no row: Gone). NO KEY UPDATE, not UPDATE,

@@ -23,11 +23,16 @@ struct RecordPopulation(PopulationRecord);
 
 #[async_trait]
 impl WriteJob for RecordPopulation {
-    type Output = i64;
+    type Output = Option<i64>;
     const OPERATION: &'static str = "recording a population model";
 
-    async fn apply(&self, conn: &mut PgConnection) -> Result<Applied<i64>, StoreError> {
+    async fn apply(&self, conn: &mut PgConnection) -> Result<Applied<Option<i64>>, StoreError> {
         let r = &self.0;
+        if let Some(lease) = &r.lease
+            && !super::leases::holds_population(conn, lease).await?
+        {
+            return Ok((None, Vec::new()));
+        }
         let passed = r.verdict == Verdict::Passed;
         let contributors: Vec<&str> = r.contributors.iter().map(UserId::as_str).collect();
         // The next version is MAX + 1, which two concurrent recordings would both take:
@@ -70,7 +75,7 @@ impl WriteJob for RecordPopulation {
         } else {
             Vec::new()
         };
-        Ok((version, changes))
+        Ok((Some(version), changes))
     }
 }
 
@@ -159,7 +164,7 @@ impl PopulationModels for PostgresStore {
         Ok(sample)
     }
 
-    async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError> {
+    async fn record_population(&self, record: PopulationRecord) -> Result<Option<i64>, StoreError> {
         self.write(RecordPopulation(record)).await
     }
 

@@ -52,7 +52,8 @@ pub async fn create(conn: &mut PgConnection, t: &NewToken) -> Result<TokenRecord
         "INSERT INTO api_tokens (id, name, role, user_id, secret_hash, created_at)
          VALUES ($1, $2, $3, $4, $5, $6)
          ON CONFLICT (id) DO UPDATE SET name = excluded.name, role = excluded.role,
-             user_id = excluded.user_id, secret_hash = excluded.secret_hash, revoked_at = NULL",
+             user_id = excluded.user_id, secret_hash = excluded.secret_hash,
+             created_at = excluded.created_at, revoked_at = NULL",
     )
     .bind(&t.id)
     .bind(&t.name)

@@ -282,7 +282,8 @@ impl WriteJob for ImportUser {
                  ON CONFLICT (user_id) DO UPDATE SET active_version = 1,
                      latest_version = GREATEST(user_state.latest_version, 1), verdict = 'passed',
                      reasons = '[\"imported\"]', gate_passed = TRUE,
-                     trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at",
+                     trained_through = GREATEST(user_state.trained_through, excluded.trained_through),
+                     evaluated_at = excluded.evaluated_at",
             )
             .bind(u.user_id.as_str())
             .bind(last_seq)

@@ -20,6 +20,7 @@ mod demonstrations;
 mod exploration;
 mod feedback;
 mod group_commit;
+mod leases;
 mod models;
 mod population;
 

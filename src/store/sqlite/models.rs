@@ -37,6 +37,11 @@ impl WriteJob for RecordGate {
     ) -> Result<Applied<GateRecorded>, StoreError> {
         let r = &self.0;
         let user = r.job.user_id.as_str();
+        if let Some(lease) = &r.lease
+            && !super::leases::holds_retrain(conn, user, lease).await?
+        {
+            return Ok((GateRecorded::LeaseLost, Vec::new()));
+        }
         let state = sqlx::query(
             "SELECT COALESCE(s.latest_version, 0) FROM users u LEFT JOIN user_state s USING (user_id)
              WHERE u.user_id = ? AND u.incarnation = ?",

@@ -23,11 +23,16 @@ struct RecordPopulation(PopulationRecord);
 
 #[async_trait]
 impl WriteJob for RecordPopulation {
-    type Output = i64;
+    type Output = Option<i64>;
     const OPERATION: &'static str = "recording a population model";
 
-    async fn apply(&self, conn: &mut SqliteConnection) -> Result<Applied<i64>, StoreError> {
+    async fn apply(&self, conn: &mut SqliteConnection) -> Result<Applied<Option<i64>>, StoreError> {
         let r = &self.0;
+        if let Some(lease) = &r.lease
+            && !super::leases::holds_population(conn, lease).await?
+        {
+            return Ok((None, Vec::new()));
+        }
         let passed = r.verdict == Verdict::Passed;
         let contributors: Vec<&str> = r.contributors.iter().map(UserId::as_str).collect();
         let version: i64 = sqlx::query(
@@ -66,7 +71,7 @@ impl WriteJob for RecordPopulation {
         } else {
             Vec::new()
         };
-        Ok((version, changes))
+        Ok((Some(version), changes))
     }
 }
 
@@ -135,7 +140,7 @@ impl PopulationModels for SqliteStore {
         Ok(sample)
     }
 
-    async fn record_population(&self, record: PopulationRecord) -> Result<i64, StoreError> {
+    async fn record_population(&self, record: PopulationRecord) -> Result<Option<i64>, StoreError> {
         self.write(RecordPopulation(record)).await
     }
 

@@ -47,7 +47,8 @@ pub async fn create(conn: &mut SqliteConnection, t: &NewToken) -> Result<TokenRe
     sqlx::query(
         "INSERT INTO api_tokens (id, name, role, user_id, secret_hash, created_at) VALUES (?, ?, ?, ?, ?, ?)
          ON CONFLICT (id) DO UPDATE SET name = excluded.name, role = excluded.role,
-             user_id = excluded.user_id, secret_hash = excluded.secret_hash, revoked_at = NULL",
+             user_id = excluded.user_id, secret_hash = excluded.secret_hash,
+             created_at = excluded.created_at, revoked_at = NULL",
     )
     .bind(&t.id)
     .bind(&t.name)

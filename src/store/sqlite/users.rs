@@ -215,7 +215,8 @@ impl WriteJob for ImportUser {
                  ON CONFLICT (user_id) DO UPDATE SET active_version = 1,
                      latest_version = MAX(latest_version, 1), verdict = 'passed',
                      reasons = '[\"imported\"]', gate_passed = 1,
-                     trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at",
+                     trained_through = MAX(trained_through, excluded.trained_through),
+                     evaluated_at = excluded.evaluated_at",
             )
             .bind(u.user_id.as_str())
             .bind(last_seq)
