@@ -16,6 +16,7 @@ mod connections;
 mod cors;
 mod crash;
 mod decisions;
+mod deploy;
 mod docs;
 mod erasure;
 mod exploration;
