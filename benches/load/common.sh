@@ -21,9 +21,10 @@ ensure_wrk() {
 }
 
 # start_server NAME ARGS… — starts `tactician serve` on port 0; sets $address and $server_pid.
+# Its database is `$work/NAME.db`, or DATABASE_URL when set.
 start_server() {
     local name=$1; shift
-    "$bin" serve --listen 127.0.0.1:0 --log-format json --database-url "sqlite://$work/$name.db" "$@" \
+    "$bin" serve --listen 127.0.0.1:0 --log-format json --database-url "${DATABASE_URL:-sqlite://$work/$name.db}" "$@" \
         2> "$work/$name.log" &
     server_pid=$!
     pids+=("$server_pid")
@@ -76,4 +77,27 @@ p99_ms() {
         index($0, "tactician_http_request_duration_seconds_bucket{") == 1 && index($0, r) && index($0, s) {
             match($0, /le="[^"]*"/); le = substr($0, RSTART + 4, RLENGTH - 5); n[++k] = $NF; b[k] = le }
         END { total = n[k]; for (i = 1; i <= k; i++) if (n[i] >= 0.99 * total) { printf "%.2f", b[i] * 1000; exit } }'
+}
+
+# wrk_run URL SCRIPT [wrk args…] — prints "<successful answers/s> <p99 ms>". Only 200 and 201
+# count: a run that got any other answer says so on stderr, so an error cannot pass for speed.
+wrk_run() {
+    local url=$1 script=$2; shift 2
+    wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency -s "$script" "$@" "$url" | awk '
+        /^ +99%/ { v = $2; if (v ~ /us$/) { sub(/us/, "", v); v /= 1000 } else if (v ~ /ms$/) { sub(/ms/, "", v) } else if (v ~ /s$/) { sub(/s/, "", v); v *= 1000 }; p99 = v }
+        /^RESULT/ { for (i = 2; i <= NF; i++) { split($i, kv, "="); r[kv[1]] = kv[2] } }
+        END {
+            if (!("ok" in r)) { print "wrk_run: wrk printed no RESULT line" > "/dev/stderr"; exit 1 }
+            if (r["shed"] + r["other"] + r["errors"] > 0)
+                printf "WARNING: %d shed, %d other statuses, %d socket errors besides %d successes\n", r["shed"], r["other"], r["errors"], r["ok"] > "/dev/stderr"
+            printf "%.2f %s\n", r["ok"] / (r["duration_us"] / 1e6), p99 }'
+}
+
+# start_ceiling — the bare-axum ceiling (examples/ceiling.rs) on port 0; sets $ceiling and
+# $ceiling_pid.
+start_ceiling() {
+    "$load_root/target/release/examples/ceiling" 127.0.0.1:0 > "$work/ceiling.out" &
+    pids+=("$!"); ceiling_pid=$!
+    for _ in $(seq 100); do grep -q listening "$work/ceiling.out" && break; sleep 0.05; done
+    ceiling=$(awk '/listening/ {print $2}' "$work/ceiling.out")
 }

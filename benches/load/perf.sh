@@ -24,20 +24,6 @@ lua="$load_root/benches/load"
 fixture="$load_root/target/bench/users-$USERS.db"
 
 
-# wrk_run URL SCRIPT [wrk args…] — prints "<successful answers/s> <p99 ms>". Only 200 and 201
-# count: a run that got any other answer says so on stderr, so an error cannot pass for speed.
-wrk_run() {
-    local url=$1 script=$2; shift 2
-    wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency -s "$script" "$@" "$url" | awk '
-        /^ +99%/ { v = $2; if (v ~ /us$/) { sub(/us/, "", v); v /= 1000 } else if (v ~ /ms$/) { sub(/ms/, "", v) } else if (v ~ /s$/) { sub(/s/, "", v); v *= 1000 }; p99 = v }
-        /^RESULT/ { for (i = 2; i <= NF; i++) { split($i, kv, "="); r[kv[1]] = kv[2] } }
-        END {
-            if (!("ok" in r)) { print "wrk_run: wrk printed no RESULT line" > "/dev/stderr"; exit 1 }
-            if (r["shed"] + r["other"] + r["errors"] > 0)
-                printf "WARNING: %d shed, %d other statuses, %d socket errors besides %d successes\n", r["shed"], r["other"], r["errors"], r["ok"] > "/dev/stderr"
-            printf "%.2f %s\n", r["ok"] / (r["duration_us"] / 1e6), p99 }'
-}
-
 ensure_fixture() {
     if [ ! -f "$fixture" ]; then
         mkdir -p "$(dirname "$fixture")"
@@ -54,13 +40,6 @@ ensure_fixture() {
     # A fixture written before the newest migration is brought up to date here, so start-up
     # figures measure start-up, not a one-off migration.
     "$bin" migrate --database-url "sqlite://$work/subject.db" > /dev/null
-}
-
-start_ceiling() {
-    "$load_root/target/release/examples/ceiling" 127.0.0.1:0 > "$work/ceiling.out" &
-    pids+=("$!"); ceiling_pid=$!
-    for _ in $(seq 100); do grep -q listening "$work/ceiling.out" && break; sleep 0.05; done
-    ceiling=$(awk '/listening/ {print $2}' "$work/ceiling.out")
 }
 
 start_subject() {
