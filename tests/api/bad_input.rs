@@ -1,9 +1,17 @@
-//! Bad input gets a clear 4xx problem+json and stores nothing.
+//! Bad input gets a clear 4xx problem+json and stores nothing, on either engine.
 
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use crate::helpers::{ctx, spawn_app};
+use crate::helpers::{TestApp, ctx, on_each_engine};
+
+on_each_engine!(
+    bad_bodies_are_refused_with_the_field_named_and_nothing_is_stored,
+    malformed_wrong_type_oversized_and_misrouted_requests_get_their_status,
+    body_limits_hold_without_a_content_length_and_differ_per_route,
+    a_wrong_method_is_a_405_problem_that_names_the_allowed_ones,
+    unknown_routes_and_wrong_methods_are_counted_in_metrics,
+);
 
 fn good_ctx() -> Value {
     ctx(50.0, 30.0, 90.0)
@@ -23,9 +31,7 @@ fn without(mut v: Value, parent: &str, key: &str) -> Value {
     v
 }
 
-#[tokio::test]
-async fn bad_bodies_are_refused_with_the_field_named_and_nothing_is_stored() {
-    let app = spawn_app().await;
+async fn bad_bodies_are_refused_with_the_field_named_and_nothing_is_stored(app: TestApp) {
     let decision = json!({"context": good_ctx()});
     let feedback =
         json!({"reward": 1, "context": good_ctx(), "action": "lane_keep", "event_id": "e"});
@@ -168,9 +174,7 @@ async fn bad_bodies_are_refused_with_the_field_named_and_nothing_is_stored() {
     );
 }
 
-#[tokio::test]
-async fn malformed_wrong_type_oversized_and_misrouted_requests_get_their_status() {
-    let app = spawn_app().await;
+async fn malformed_wrong_type_oversized_and_misrouted_requests_get_their_status(app: TestApp) {
     let path = "/v1/users/u/feedback";
     let cases: Vec<(&str, &str, Vec<u8>, StatusCode)> = vec![
         (
@@ -273,7 +277,7 @@ async fn malformed_wrong_type_oversized_and_misrouted_requests_get_their_status(
 
 /// Sends `body` with chunked transfer encoding (no Content-Length, so the limit can only be
 /// found while reading) and returns the status line.
-fn post_chunked(app: &crate::helpers::TestApp, path: &str, body: &[u8]) -> String {
+fn post_chunked(app: &TestApp, path: &str, body: &[u8]) -> String {
     use std::io::{BufRead, BufReader, Write};
     let mut stream = std::net::TcpStream::connect(app.address).unwrap();
     write!(
@@ -296,9 +300,7 @@ fn post_chunked(app: &crate::helpers::TestApp, path: &str, body: &[u8]) -> Strin
     status
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn body_limits_hold_without_a_content_length_and_differ_per_route() {
-    let app = spawn_app().await;
+async fn body_limits_hold_without_a_content_length_and_differ_per_route(app: TestApp) {
     let over_default = vec![b' '; 70 * 1024];
     let status =
         tokio::task::block_in_place(|| post_chunked(&app, "/v1/users/u/decisions", &over_default));
@@ -319,9 +321,7 @@ async fn body_limits_hold_without_a_content_length_and_differ_per_route() {
     );
 }
 
-#[tokio::test]
-async fn a_wrong_method_is_a_405_problem_that_names_the_allowed_ones() {
-    let app = spawn_app().await;
+async fn a_wrong_method_is_a_405_problem_that_names_the_allowed_ones(app: TestApp) {
     let r = app.client.put(app.url("/v1/tokens")).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
     let allow = r.headers()["allow"].to_str().unwrap().to_string();
@@ -329,9 +329,7 @@ async fn a_wrong_method_is_a_405_problem_that_names_the_allowed_ones() {
     assert_eq!(r.headers()["content-type"], "application/problem+json");
 }
 
-#[tokio::test]
-async fn unknown_routes_and_wrong_methods_are_counted_in_metrics() {
-    let app = spawn_app().await;
+async fn unknown_routes_and_wrong_methods_are_counted_in_metrics(app: TestApp) {
     let requests = |labels: &'static str| {
         app.metric_with("tactician_http_request_duration_seconds_count", labels)
     };

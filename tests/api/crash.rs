@@ -1,13 +1,14 @@
 //! Crash safety: concurrent clients post feedback while the real binary is killed with
 //! SIGKILL at random moments. Every event that got a 201 (or a 200 duplicate) is stored
 //! exactly once, the file passes `PRAGMA integrity_check`, and retrains pending at a kill
-//! complete after the restart. A clean stop (SIGTERM) and the one-shot commands leave the
-//! database as one file.
+//! complete after the restart; the same on PostgreSQL. A clean stop (SIGTERM) and the
+//! one-shot commands leave the database as one file.
 //!
-//! `TACTICIAN_CRASH_CYCLES` sets the number of kill/restart cycles (20 by default; CI runs the
-//! default, a longer run is e.g. 200).
+//! `TACTICIAN_CRASH_CYCLES` sets the number of kill/restart cycles (20 by default on SQLite,
+//! 5 on PostgreSQL; CI runs the default, a longer run is e.g. 200).
 
 use std::collections::HashSet;
+use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -17,18 +18,72 @@ use reqwest::StatusCode;
 use serde_json::json;
 
 use crate::helpers::{ctx, eventually};
+use crate::postgres::TestDatabase;
 use crate::process::{ServerProcess, inspect};
 
 const CLIENTS: usize = 4;
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn acknowledged_events_survive_sigkill_exactly_once() {
-    let cycles: u64 = std::env::var("TACTICIAN_CRASH_CYCLES")
+/// The database a crash test kills servers on.
+enum Crashed<'a> {
+    Sqlite(&'a Path),
+    Postgres(&'a TestDatabase),
+}
+
+impl Crashed<'_> {
+    fn engine(&self) -> &'static str {
+        match self {
+            Self::Sqlite(_) => "SQLite",
+            Self::Postgres(_) => "PostgreSQL",
+        }
+    }
+
+    fn start(&self) -> ServerProcess {
+        self.start_with(&[])
+    }
+
+    fn start_with(&self, env: &[(&str, &str)]) -> ServerProcess {
+        match self {
+            Self::Sqlite(db) => ServerProcess::start(db, env),
+            Self::Postgres(db) => ServerProcess::start_url(&db.url, env),
+        }
+    }
+
+    /// Every stored (user_id, event_id) with its count, the SQLite file checked first.
+    async fn stored(&self) -> Vec<(String, String, i64)> {
+        match self {
+            Self::Sqlite(db) => {
+                let (integrity, stored) = inspect(db).await;
+                assert_eq!(integrity, "ok");
+                stored
+            }
+            Self::Postgres(db) => db.stored_events().await,
+        }
+    }
+}
+
+fn crash_cycles(default: u64) -> u64 {
+    std::env::var("TACTICIAN_CRASH_CYCLES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(20);
+        .unwrap_or(default)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acknowledged_events_survive_sigkill_exactly_once() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("crash.db");
+    sigkill_cycles(&Crashed::Sqlite(&db), crash_cycles(20)).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acknowledged_events_survive_sigkill_exactly_once_on_postgres() {
+    let test = "acknowledged_events_survive_sigkill_exactly_once_on_postgres";
+    if let Some(db) = TestDatabase::create(test).await {
+        sigkill_cycles(&Crashed::Postgres(&db), crash_cycles(5)).await;
+    }
+}
+
+async fn sigkill_cycles(db: &Crashed<'_>, cycles: u64) {
     let acknowledged: Arc<Mutex<HashSet<(String, String)>>> = Arc::default();
     let client = reqwest::Client::builder()
         .timeout(Duration::from_secs(5))
@@ -37,7 +92,7 @@ async fn acknowledged_events_survive_sigkill_exactly_once() {
     let mut rng = ChaCha8Rng::seed_from_u64(2026);
 
     for cycle in 0..cycles {
-        let server = ServerProcess::start(&db, &[]);
+        let server = db.start();
         let base = server.url("");
         let mut tasks = Vec::new();
         for k in 0..CLIENTS {
@@ -65,9 +120,8 @@ async fn acknowledged_events_survive_sigkill_exactly_once() {
         }
     }
 
-    let server = ServerProcess::start(&db, &[]);
-    let (integrity, stored) = inspect(&db).await;
-    assert_eq!(integrity, "ok");
+    let server = db.start();
+    let stored = db.stored().await;
     assert!(
         stored.iter().all(|(_, _, n)| *n == 1),
         "an event is stored twice"
@@ -86,7 +140,8 @@ async fn acknowledged_events_survive_sigkill_exactly_once() {
         "too few events were acknowledged to test anything"
     );
     eprintln!(
-        "crash test: {cycles} cycles, {} acknowledged events all stored once",
+        "crash test on {}: {cycles} cycles, {} acknowledged events all stored once",
+        db.engine(),
         acked.len()
     );
 
@@ -111,9 +166,22 @@ async fn acknowledged_events_survive_sigkill_exactly_once() {
 async fn sigterm_stops_every_role_cleanly_with_acknowledged_writes_kept() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("term.db");
+    sigterm_each_role(&Crashed::Sqlite(&db)).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_stops_every_role_cleanly_on_postgres() {
+    if let Some(db) = TestDatabase::create("sigterm_stops_every_role_cleanly_on_postgres").await {
+        sigterm_each_role(&Crashed::Postgres(&db)).await;
+    }
+}
+
+/// Each role, started on `db` and sent SIGTERM, exits 0 within 30 s (or is killed and the
+/// test fails), keeping what it acknowledged; on SQLite it leaves one file.
+async fn sigterm_each_role(db: &Crashed<'_>) {
     let client = reqwest::Client::new();
     for role in ["all", "api", "worker"] {
-        let mut server = ServerProcess::start(&db, &[("TACTICIAN_ROLE", role)]);
+        let mut server = db.start_with(&[("TACTICIAN_ROLE", role)]);
         if role != "worker" {
             let body = json!({"event_id": format!("term-{role}"), "reward": 1, "context": ctx(50.0, 30.0, 90.0), "action": "lane_keep"});
             let r = client
@@ -129,20 +197,26 @@ async fn sigterm_stops_every_role_cleanly_with_acknowledged_writes_kept() {
             .status()
             .unwrap();
         assert!(status.success());
-        let exit = tokio::task::spawn_blocking(move || {
-            let code = server.child.wait().unwrap();
-            std::mem::forget(server);
-            code
-        });
-        let exit = tokio::time::timeout(Duration::from_secs(30), exit)
-            .await
-            .expect("the server did not stop on SIGTERM");
-        assert!(exit.unwrap().success(), "{role} exited with an error");
-        assert_one_file(&db, role);
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        let exit = loop {
+            if let Some(code) = server.child.try_wait().unwrap() {
+                break code;
+            }
+            // Killed on drop: a hung server fails the test instead of hanging it.
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{role} on {} did not stop on SIGTERM",
+                db.engine()
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        assert!(exit.success(), "{role} exited with an error");
+        if let Crashed::Sqlite(path) = db {
+            assert_one_file(path, role);
+        }
     }
-    let (integrity, stored) = inspect(&db).await;
-    assert_eq!(integrity, "ok");
-    assert_eq!(stored.len(), 2);
+    let stored = db.stored().await;
+    assert_eq!(stored.len(), 2, "{stored:?}");
 }
 
 /// After a clean stop or a one-shot command the database is one file: SQLite folded its

@@ -22,6 +22,8 @@ pub struct TestApp {
     shutdown: CancellationToken,
     task: Option<JoinHandle<Result<(), tactician::app::AppError>>>,
     _dir: Option<tempfile::TempDir>,
+    /// A PostgreSQL database of its own, dropped with the app.
+    _database: Option<crate::postgres::TestDatabase>,
 }
 
 /// Settings for tests: a fast debounce and an immediate population model.
@@ -51,6 +53,45 @@ pub async fn spawn_app_with(tweak: impl FnOnce(&mut ServeArgs)) -> TestApp {
     app
 }
 
+/// A server on a fresh PostgreSQL database (`crate::postgres`), with the settings of
+/// [`spawn_app`]; `None`, having said `test` was skipped, when no test server is named.
+pub async fn spawn_postgres_app(test: &str) -> Option<TestApp> {
+    let database = crate::postgres::TestDatabase::create(test).await?;
+    let mut args = test_settings(Path::new(""));
+    args.database_url = database.url.clone();
+    let mut app = start(args, PathBuf::new()).await;
+    app._database = Some(database);
+    Some(app)
+}
+
+/// A test per engine for each case (an `async fn(TestApp)`), as the store's conformance
+/// suite does: `on_each_engine!(a, b)` makes `sqlite::a`, `postgres::a`, … in the calling
+/// module, the PostgreSQL ones on a database of their own (skipped, saying so, without
+/// `TACTICIAN_TEST_POSTGRES_URL`).
+macro_rules! on_each_engine {
+    ($($case:ident),* $(,)?) => {
+        mod sqlite {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $case() {
+                    super::$case($crate::helpers::spawn_app().await).await;
+                }
+            )*
+        }
+        mod postgres {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $case() {
+                    if let Some(app) = $crate::helpers::spawn_postgres_app(stringify!($case)).await {
+                        super::$case(app).await;
+                    }
+                }
+            )*
+        }
+    };
+}
+pub(crate) use on_each_engine;
+
 /// A server on an existing database file.
 pub async fn start(args: ServeArgs, db_path: PathBuf) -> TestApp {
     let listener = tokio::net::TcpListener::bind(args.listen).await.unwrap();
@@ -64,6 +105,7 @@ pub async fn start(args: ServeArgs, db_path: PathBuf) -> TestApp {
         shutdown,
         task: Some(task),
         _dir: None,
+        _database: None,
     };
     app.wait_ready().await;
     app
@@ -245,24 +287,25 @@ impl TestApp {
     /// A metric's value summed over its label sets.
     pub async fn metric(&self, name: &str) -> f64 {
         let (_, text) = self.get_text("/metrics").await;
-        text.lines()
-            .filter(|l| l.starts_with(name) && !l.starts_with('#'))
-            .filter(|l| l[name.len()..].starts_with(['{', ' ']))
-            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-            .sum()
+        metric_in(&text, name, "")
     }
+}
+
+/// A metric's value in the exposition `text`, summed over its label sets that contain
+/// `labels` (e.g. `outcome="passed"`; "" for all of them).
+pub fn metric_in(text: &str, name: &str, labels: &str) -> f64 {
+    text.lines()
+        .filter(|l| l.starts_with(name) && l[name.len()..].starts_with(['{', ' ']))
+        .filter(|l| l.contains(labels))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
 }
 
 impl TestApp {
     /// A metric's value for the label sets containing `labels` (e.g. `outcome="passed"`).
     pub async fn metric_with(&self, name: &str, labels: &str) -> f64 {
         let (_, text) = self.get_text("/metrics").await;
-        text.lines()
-            .filter(|l| {
-                l.starts_with(name) && l[name.len()..].starts_with('{') && l.contains(labels)
-            })
-            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-            .sum()
+        metric_in(&text, name, labels)
     }
 }
 

@@ -1,5 +1,6 @@
-//! Integration tests: the real server on 127.0.0.1:0, a real SQLite file in a temp dir, real
-//! HTTP. One binary, so it links once.
+//! Integration tests: the real server on 127.0.0.1:0, a real SQLite file in a temp dir (or a
+//! PostgreSQL database of the test's own, `postgres.rs`), real HTTP. One binary, so it links
+//! once.
 
 #![expect(
     clippy::unwrap_used,
@@ -30,8 +31,10 @@ mod learning_loop;
 mod load_shedding;
 mod openapi;
 mod persistence;
+mod postgres;
 mod process;
 mod rate_limits;
+mod replicas;
 mod reproduce;
 mod slow_clients;
 mod timeouts;

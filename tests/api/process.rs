@@ -4,6 +4,7 @@ use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use serde_json::Value;
@@ -12,16 +13,22 @@ use serde_json::Value;
 pub struct ServerProcess {
     pub child: Child,
     pub address: SocketAddr,
+    /// Every JSON line it has logged so far.
+    logs: Arc<Mutex<Vec<Value>>>,
 }
 
 impl ServerProcess {
-    /// Starts the binary on `db_path`, port 0, and waits for the address it logs (a worker-only
-    /// process gets `127.0.0.1:0`).
+    /// Starts the binary on the SQLite file `db_path`, as [`ServerProcess::start_url`].
     pub fn start(db_path: &Path, env: &[(&str, &str)]) -> Self {
+        Self::start_url(&format!("sqlite://{}", db_path.display()), env)
+    }
+
+    /// Starts the binary on `database_url`, port 0, and waits for the address it logs.
+    pub fn start_url(database_url: &str, env: &[(&str, &str)]) -> Self {
         let mut command = Command::new(env!("CARGO_BIN_EXE_tactician"));
         command
             .args(["serve", "--listen", "127.0.0.1:0", "--log-format", "json"])
-            .args(["--database-url", &format!("sqlite://{}", db_path.display())])
+            .args(["--database-url", database_url])
             .env("TACTICIAN_RETRAIN_DEBOUNCE_MS", "50")
             .env("TACTICIAN_RETRAIN_MAX_DELAY_MS", "500")
             .stdin(Stdio::null())
@@ -33,30 +40,51 @@ impl ServerProcess {
         let mut child = command.spawn().unwrap();
         let stderr = child.stderr.take().unwrap();
         let (tx, rx) = std::sync::mpsc::channel();
+        let logs = Arc::<Mutex<Vec<Value>>>::default();
+        let kept = Arc::clone(&logs);
         std::thread::spawn(move || {
             let mut tx = Some(tx);
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                let Ok(v) = serde_json::from_str::<Value>(&line) else {
-                    continue;
-                };
-                let message = v["fields"]["message"].as_str().unwrap_or("");
-                // A worker-only process serves no HTTP: its start is the signal.
-                let address = match message {
-                    "listening" => v["fields"]["address"].as_str().unwrap_or("").to_string(),
-                    m if m.starts_with("worker only") => "127.0.0.1:0".to_string(),
-                    _ => continue,
-                };
-                if let Some(tx) = tx.take() {
+                // A line that is not JSON (a start refused before logging began) is kept as
+                // a string, to show if the start fails.
+                let v = serde_json::from_str::<Value>(&line).unwrap_or(Value::String(line));
+                // Every role logs the address it serves on (a worker its operations routes).
+                if v["fields"]["message"] == "listening"
+                    && let Some(tx) = tx.take()
+                {
+                    let address = v["fields"]["address"].as_str().unwrap_or("").to_string();
                     let _ = tx.send(address);
                 }
+                kept.lock().unwrap().push(v);
             }
         });
-        let address = rx
-            .recv_timeout(Duration::from_secs(20))
-            .expect("the server did not log its address")
-            .parse()
-            .unwrap();
-        Self { child, address }
+        let address = match rx.recv_timeout(Duration::from_secs(20)) {
+            Ok(address) => address.parse().unwrap(),
+            Err(e) => {
+                let _ = child.kill();
+                let status = child.wait();
+                // The reader thread ends with the pipe: its lines are all in.
+                std::thread::sleep(Duration::from_millis(100));
+                panic!(
+                    "the server did not log its address ({e}, {status:?}): {:?}",
+                    logs.lock().unwrap()
+                );
+            }
+        };
+        Self {
+            child,
+            address,
+            logs,
+        }
+    }
+
+    /// The `fields` of every line logged so far with `message`.
+    pub fn logged(&self, message: &str) -> Vec<Value> {
+        let logs = self.logs.lock().unwrap();
+        logs.iter()
+            .filter(|v| v["fields"]["message"] == message)
+            .map(|v| v["fields"].clone())
+            .collect()
     }
 
     pub fn url(&self, path: &str) -> String {

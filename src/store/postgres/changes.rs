@@ -78,6 +78,7 @@ pub(super) fn listen(pool: PgPool, notify: Arc<Notify>, stop: CancellationToken)
                 () = stop.cancelled() => return,
                 l = connected => match l {
                     Ok(l) => break l,
+                    Err(sqlx::Error::PoolClosed) => return,
                     Err(e) => tracing::warn!(error = %e, "cannot listen for changes; polling only"),
                 },
             }
@@ -93,6 +94,7 @@ pub(super) fn listen(pool: PgPool, notify: Arc<Notify>, stop: CancellationToken)
                     match received {
                         // A notification, or a lost connection that the next call re-opens.
                         Ok(_) => notify.notify_one(),
+                        Err(sqlx::Error::PoolClosed) => return,
                         Err(e) => {
                             tracing::warn!(error = %e, "listening for changes failed; retrying");
                             notify.notify_one();

@@ -107,6 +107,9 @@ impl WriteJob for DecisionSecret {
 #[async_trait]
 impl Database for PostgresStore {
     async fn close(&self) {
+        // The change listener holds a pooled connection until it stops: closing the pool
+        // waits for every connection to come back.
+        self.stop_listening.cancel();
         self.pool.close().await;
     }
 

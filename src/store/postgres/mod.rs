@@ -79,7 +79,7 @@ pub struct PostgresStore {
     feedback: feedback::writer::WriterHandle,
     /// Woken when another process may have logged a change.
     changed: Arc<tokio::sync::Notify>,
-    /// Ends the change listener with the store.
+    /// Ends the change listener when the store closes or is dropped.
     stop_listening: tokio_util::sync::CancellationToken,
 }
 
