@@ -24,11 +24,12 @@ use crate::store::{Change, StoreError, Users};
 /// Creates the users of `users` (distinct ids) that do not exist yet, created at `at`.
 ///
 /// The identity column gives each new user its incarnation, so a re-created user gets a new
-/// one by itself. Users that exist are filtered out before the insert so that they draw no
-/// identity value (`ON CONFLICT` alone would burn one per existing user per batch); the
-/// `ON CONFLICT` covers a user another transaction creates meanwhile. Rows go in sorted by
-/// id, so two transactions creating overlapping sets wait for each other in one order and
-/// cannot deadlock.
+/// one by itself. `ON CONFLICT` skips the users that exist (each still draws an identity
+/// value, which only makes incarnations skip numbers): filtering them out first with
+/// `NOT EXISTS` let the planner's generic plan for the array parameter anti-join the whole
+/// users table, the slowest statement of a feedback batch. Rows go in sorted by id, so two
+/// transactions creating overlapping sets wait for each other in one order and cannot
+/// deadlock.
 ///
 /// A user's `user_state` row is written by its first gate run (or import), not here, as on
 /// SQLite; readers join it with LEFT JOIN.
@@ -40,7 +41,6 @@ pub(super) async fn create_users(
     sqlx::query(
         "INSERT INTO users (user_id, created_at)
          SELECT n.user_id, $2 FROM UNNEST($1::text[]) AS n(user_id)
-         WHERE NOT EXISTS (SELECT 1 FROM users u WHERE u.user_id = n.user_id)
          ORDER BY n.user_id
          ON CONFLICT (user_id) DO NOTHING",
     )

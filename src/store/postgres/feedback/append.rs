@@ -12,9 +12,16 @@ use crate::store::append_outcome::{self, Key, Known};
 use crate::store::feedback::{NewFeedback, StoredFeedback};
 use crate::store::{Appended, StoreError, rows};
 
-/// The run's columns, one array each, inserted in the run's order (`ORDER BY n`), so seqs
-/// follow it.
-const INSERT_SQL: &str = "INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m,
+/// The run's users that do not exist yet are created first, in the same statement (one round
+/// trip less per batch; the foreign key checks at the statement's end see them), sorted by
+/// id as the users module's `create_users` does, each created at `$16`. Then the run's
+/// columns, one array each, are inserted in the run's order (`ORDER BY n`), so seqs follow
+/// it.
+const INSERT_SQL: &str = "WITH new_users AS (
+         INSERT INTO users (user_id, created_at)
+         SELECT DISTINCT u, $16 FROM UNNEST($2::text[]) AS n(u) ORDER BY u
+         ON CONFLICT (user_id) DO NOTHING)
+     INSERT INTO feedback (event_id, user_id, decision_id, front_gap_m,
          rear_gap_m, rear_speed_kph, action, reward, propensity, logged_propensity,
          policy_source, model_version, occurred_at, received_at, fingerprint)
      SELECT e, u, d, fg, rg, rs, a, r, p, lp, ps, mv, oa, ra, fp
@@ -26,7 +33,7 @@ const INSERT_SQL: &str = "INSERT INTO feedback (event_id, user_id, decision_id, 
      ON CONFLICT DO NOTHING
      RETURNING user_id, event_id, fingerprint";
 
-/// Appends `run` inside the caller's transaction, whose users exist.
+/// Appends `run` inside the caller's transaction, creating its users.
 pub async fn append_run(
     conn: &mut PgConnection,
     run: &[&NewFeedback],
@@ -70,6 +77,7 @@ pub async fn append_run(
                 .map(|f| f.fingerprint.to_vec())
                 .collect::<Vec<_>>(),
         )
+        .bind(run.first().map(|f| f.received_at.to_rfc3339()))
         .fetch_all(&mut *conn)
         .await?;
     if inserted.len() == run.len() {

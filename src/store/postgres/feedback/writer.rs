@@ -4,7 +4,6 @@
 //! stream shares commits. Several processes each run one; their transactions take the
 //! append lock ([`APPEND_LOCK_KEY`]), so the log's seqs commit in order across them.
 
-use std::collections::HashSet;
 use std::sync::Arc;
 
 use sqlx::PgConnection;
@@ -96,7 +95,7 @@ async fn run(
 }
 
 /// Appends `run` in one transaction: the append lock, the erasure check for redeemed
-/// decisions, the users, the events. Dropping the transaction on an error rolls it back.
+/// decisions, then the users and the events in one statement. Dropping the transaction on an error rolls it back.
 async fn commit(
     pool: &PgPool,
     run: &[&NewFeedback],
@@ -132,15 +131,6 @@ async fn append_batch(
     let mut appended = if kept.is_empty() {
         Vec::new()
     } else {
-        let mut seen = HashSet::with_capacity(kept.len());
-        let new_users: Vec<&str> = kept
-            .iter()
-            .map(|f| f.user_id.as_str())
-            .filter(|u| seen.insert(*u))
-            .collect();
-        users::create_users(conn, &new_users, &kept[0].received_at)
-            .await
-            .during("creating users")?;
         append::append_run(conn, &kept)
             .await
             .during("appending feedback")?
