@@ -74,3 +74,95 @@ pub enum RetrainClaim {
 pub fn lease_ms(lease: Duration) -> i64 {
     i64::try_from(lease.as_millis()).unwrap_or(i64::MAX)
 }
+
+/// Implements [`Leases`] for a store whose module defines the write jobs `ClaimRetrain`,
+/// `Touch` (renew with a duration, release without) and `ClaimPopulation` in its engine's
+/// SQL, and a `write` method that runs a job in a transaction: the trait's methods are the
+/// same glue on either engine.
+macro_rules! leases_by_write_jobs {
+    ($store:ty) => {
+        #[async_trait::async_trait]
+        impl $crate::store::leases::Leases for $store {
+            async fn claim_retrain(
+                &self,
+                job: &$crate::store::feedback::RetrainJob,
+                owner: &str,
+                lease: std::time::Duration,
+            ) -> Result<$crate::store::leases::RetrainClaim, $crate::store::StoreError> {
+                self.write(ClaimRetrain {
+                    job: job.clone(),
+                    owner: owner.to_string(),
+                    lease_ms: $crate::store::leases::lease_ms(lease),
+                })
+                .await
+            }
+
+            async fn renew_retrain(
+                &self,
+                job: &$crate::store::feedback::RetrainJob,
+                held: &$crate::store::leases::Lease,
+                lease: std::time::Duration,
+            ) -> Result<bool, $crate::store::StoreError> {
+                self.write(Touch {
+                    user: Some(job.user_id.to_string()),
+                    held: held.clone(),
+                    lease_ms: Some($crate::store::leases::lease_ms(lease)),
+                })
+                .await
+            }
+
+            async fn release_retrain(
+                &self,
+                job: &$crate::store::feedback::RetrainJob,
+                held: &$crate::store::leases::Lease,
+            ) -> Result<(), $crate::store::StoreError> {
+                self.write(Touch {
+                    user: Some(job.user_id.to_string()),
+                    held: held.clone(),
+                    lease_ms: None,
+                })
+                .await
+                .map(|_| ())
+            }
+
+            async fn claim_population(
+                &self,
+                owner: &str,
+                lease: std::time::Duration,
+            ) -> Result<Option<$crate::store::leases::Lease>, $crate::store::StoreError> {
+                self.write(ClaimPopulation {
+                    owner: owner.to_string(),
+                    lease_ms: $crate::store::leases::lease_ms(lease),
+                })
+                .await
+            }
+
+            async fn renew_population(
+                &self,
+                held: &$crate::store::leases::Lease,
+                lease: std::time::Duration,
+            ) -> Result<bool, $crate::store::StoreError> {
+                self.write(Touch {
+                    user: None,
+                    held: held.clone(),
+                    lease_ms: Some($crate::store::leases::lease_ms(lease)),
+                })
+                .await
+            }
+
+            async fn release_population(
+                &self,
+                held: &$crate::store::leases::Lease,
+            ) -> Result<(), $crate::store::StoreError> {
+                self.write(Touch {
+                    user: None,
+                    held: held.clone(),
+                    lease_ms: None,
+                })
+                .await
+                .map(|_| ())
+            }
+        }
+    };
+}
+pub(crate) use leases_by_write_jobs;

@@ -6,13 +6,16 @@ use crate::domain::action::{Action, Reward};
 use crate::domain::context::Context;
 use crate::domain::ids::UserId;
 use crate::domain::policy_source::PolicySource;
+use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
+use crate::learn::Feedback;
 use crate::learn::gate::Verdict;
 use crate::learn::model::Model;
 use crate::learn::trainer::TrainingReport;
 use crate::store::StoreError;
-use crate::store::feedback::StoredFeedback;
+use crate::store::feedback::{PublishedModel, StoredFeedback, TrainingData};
 use crate::store::models::{GateState, VersionRow};
+use crate::store::tokens::TokenRecord;
 
 /// A stored row's columns by name, in the types both schemas store them as: integers are
 /// 64-bit, reals double, timestamps and JSON text, flags 0/1 on SQLite and booleans on
@@ -190,5 +193,66 @@ pub fn stored_feedback(row: &impl Columns) -> Result<StoredFeedback, StoreError>
         model_version: row.int_or_null("model_version")?,
         occurred_at: timestamp(row, "occurred_at")?,
         received_at: timestamp(row, "received_at")?,
+    })
+}
+
+/// A stored API token (without its secret, which is never stored).
+pub fn token_record(row: &impl Columns) -> Result<TokenRecord, StoreError> {
+    let role = row.text("role")?;
+    Ok(TokenRecord {
+        id: row.text("id")?,
+        name: row.text("name")?,
+        role: Role::parse(&role)
+            .ok_or_else(|| StoreError::corrupt(format!("stored role {role:?}")))?,
+        user_id: row
+            .text_or_null("user_id")?
+            .map(|u| UserId::parse_stored(&u).map_err(StoreError::corrupt))
+            .transpose()?,
+        secret_hash: row.bytes("secret_hash")?,
+        created_at: timestamp(row, "created_at")?,
+        revoked_at: row
+            .text_or_null("revoked_at")?
+            .map(|t| Timestamp::parse(&t).map_err(StoreError::corrupt))
+            .transpose()?,
+    })
+}
+
+/// A retrain's data from its feedback rows (stored order) and the user's state row joined
+/// with the published version, if any.
+pub fn training_data(
+    rows: &[impl Columns],
+    state: Option<&impl Columns>,
+) -> Result<TrainingData, StoreError> {
+    let mut events = Vec::with_capacity(rows.len());
+    let mut occurred_at = Vec::with_capacity(rows.len());
+    for row in rows {
+        events.push((
+            row.text("event_id")?,
+            Feedback {
+                context: context(row)?,
+                action: action(row)?,
+                reward: reward(row)?,
+                propensity: row.real_or_null("logged_propensity")?,
+            },
+        ));
+        occurred_at.push(timestamp(row, "occurred_at")?);
+    }
+    let (mut published, mut latest_span) = (None, None);
+    if let Some(r) = state {
+        if r.text_or_null("policy")?.is_some() {
+            published = Some(PublishedModel {
+                model: policy(r)?,
+                report: json(r, "report")?,
+            });
+        }
+        if r.text_or_null("span")?.is_some() {
+            latest_span = Some(json(r, "span")?);
+        }
+    }
+    Ok(TrainingData {
+        events,
+        occurred_at,
+        published,
+        latest_span,
     })
 }

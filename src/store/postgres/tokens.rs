@@ -5,14 +5,12 @@
 
 use async_trait::async_trait;
 use sqlx::PgConnection;
-use sqlx::postgres::PgRow;
 
 use super::{Applied, PostgresStore, WriteJob};
 use crate::domain::ids::UserId;
-use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
 use crate::store::error::During;
-use crate::store::rows::{self, Columns};
+use crate::store::rows;
 use crate::store::tokens::{NewToken, TokenRecord};
 use crate::store::{StoreError, Tokens};
 
@@ -24,26 +22,6 @@ async fn bump_version(conn: &mut PgConnection) -> Result<(), sqlx::Error> {
         .execute(conn)
         .await?;
     Ok(())
-}
-
-fn record(row: &PgRow) -> Result<TokenRecord, StoreError> {
-    let role = row.text("role")?;
-    Ok(TokenRecord {
-        id: row.text("id")?,
-        name: row.text("name")?,
-        role: Role::parse(&role)
-            .ok_or_else(|| StoreError::corrupt(format!("stored role {role:?}")))?,
-        user_id: row
-            .text_or_null("user_id")?
-            .map(|u| UserId::parse_stored(&u).map_err(StoreError::corrupt))
-            .transpose()?,
-        secret_hash: row.bytes("secret_hash")?,
-        created_at: rows::timestamp(row, "created_at")?,
-        revoked_at: row
-            .text_or_null("revoked_at")?
-            .map(|t| Timestamp::parse(&t).map_err(StoreError::corrupt))
-            .transpose()?,
-    })
 }
 
 /// Stores a token (replacing one with the same id: how `TACTICIAN_ADMIN_TOKEN` is kept current).
@@ -122,7 +100,7 @@ pub async fn list(conn: &mut PgConnection) -> Result<Vec<TokenRecord>, StoreErro
     )
     .fetch_all(&mut *conn)
     .await?;
-    rows.iter().map(record).collect()
+    rows.iter().map(rows::token_record).collect()
 }
 
 /// The token version counter (0 before the migration that keeps it).

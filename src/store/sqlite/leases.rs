@@ -3,8 +3,6 @@
 //! run all the same, so the worker has one code path on either engine. Every claim is a
 //! write job, which the single writer serialises.
 
-use std::time::Duration;
-
 use async_trait::async_trait;
 use sqlx::{Row, SqliteConnection};
 
@@ -12,7 +10,7 @@ use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
 use crate::store::StoreError;
 use crate::store::feedback::RetrainJob;
-use crate::store::leases::{Lease, Leases, RetrainClaim, lease_ms};
+use crate::store::leases::{Lease, RetrainClaim};
 
 /// The database's clock, ms.
 const NOW_MS: &str = "CAST(unixepoch('subsec') * 1000 AS INTEGER)";
@@ -192,74 +190,4 @@ impl WriteJob for ClaimPopulation {
     }
 }
 
-#[async_trait]
-impl Leases for SqliteStore {
-    async fn claim_retrain(
-        &self,
-        job: &RetrainJob,
-        owner: &str,
-        lease: Duration,
-    ) -> Result<RetrainClaim, StoreError> {
-        self.write(ClaimRetrain {
-            job: job.clone(),
-            owner: owner.to_string(),
-            lease_ms: lease_ms(lease),
-        })
-        .await
-    }
-
-    async fn renew_retrain(
-        &self,
-        job: &RetrainJob,
-        held: &Lease,
-        lease: Duration,
-    ) -> Result<bool, StoreError> {
-        self.write(Touch {
-            user: Some(job.user_id.to_string()),
-            held: held.clone(),
-            lease_ms: Some(lease_ms(lease)),
-        })
-        .await
-    }
-
-    async fn release_retrain(&self, job: &RetrainJob, held: &Lease) -> Result<(), StoreError> {
-        self.write(Touch {
-            user: Some(job.user_id.to_string()),
-            held: held.clone(),
-            lease_ms: None,
-        })
-        .await
-        .map(|_| ())
-    }
-
-    async fn claim_population(
-        &self,
-        owner: &str,
-        lease: Duration,
-    ) -> Result<Option<Lease>, StoreError> {
-        self.write(ClaimPopulation {
-            owner: owner.to_string(),
-            lease_ms: lease_ms(lease),
-        })
-        .await
-    }
-
-    async fn renew_population(&self, held: &Lease, lease: Duration) -> Result<bool, StoreError> {
-        self.write(Touch {
-            user: None,
-            held: held.clone(),
-            lease_ms: Some(lease_ms(lease)),
-        })
-        .await
-    }
-
-    async fn release_population(&self, held: &Lease) -> Result<(), StoreError> {
-        self.write(Touch {
-            user: None,
-            held: held.clone(),
-            lease_ms: None,
-        })
-        .await
-        .map(|_| ())
-    }
-}
+crate::store::leases::leases_by_write_jobs!(SqliteStore);

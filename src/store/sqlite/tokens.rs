@@ -3,13 +3,11 @@
 //! commands (another process) share them.
 
 use async_trait::async_trait;
-use sqlx::sqlite::SqliteRow;
 use sqlx::{Row, SqliteConnection};
 
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
 use crate::domain::ids::UserId;
-use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
 use crate::store::error::During;
 use crate::store::rows;
@@ -20,26 +18,6 @@ fn bump_version(
     conn: &mut SqliteConnection,
 ) -> impl std::future::Future<Output = Result<sqlx::sqlite::SqliteQueryResult, sqlx::Error>> + '_ {
     sqlx::query("UPDATE meta SET value = value + 1 WHERE key = 'tokens_version'").execute(conn)
-}
-
-fn record(row: &SqliteRow) -> Result<TokenRecord, StoreError> {
-    let role: String = row.try_get("role")?;
-    let user: Option<String> = row.try_get("user_id")?;
-    let revoked: Option<String> = row.try_get("revoked_at")?;
-    Ok(TokenRecord {
-        id: row.try_get("id")?,
-        name: row.try_get("name")?,
-        role: Role::parse(&role)
-            .ok_or_else(|| StoreError::corrupt(format!("stored role {role:?}")))?,
-        user_id: user
-            .map(|u| UserId::parse_stored(&u).map_err(StoreError::corrupt))
-            .transpose()?,
-        secret_hash: row.try_get("secret_hash")?,
-        created_at: rows::timestamp(row, "created_at")?,
-        revoked_at: revoked
-            .map(|t| Timestamp::parse(&t).map_err(StoreError::corrupt))
-            .transpose()?,
-    })
 }
 
 /// Stores a token (replacing one with the same id: how `TACTICIAN_ADMIN_TOKEN` is kept current).
@@ -116,7 +94,7 @@ pub async fn list(conn: &mut SqliteConnection) -> Result<Vec<TokenRecord>, Store
     )
     .fetch_all(&mut *conn)
     .await?;
-    rows.iter().map(record).collect()
+    rows.iter().map(rows::token_record).collect()
 }
 
 /// The token version counter.

@@ -17,10 +17,9 @@ use sqlx::postgres::PgConnection;
 
 use super::{Applied, PostgresStore, WriteJob};
 use crate::domain::ids::{EventId, UserId};
-use crate::learn::Feedback;
 use crate::store::error::During;
 use crate::store::feedback::{
-    LogRead, NewFeedback, PublishedModel, RetrainJob, StoredFeedback, TrainingData, UntrainedEvent,
+    LogRead, NewFeedback, RetrainJob, StoredFeedback, TrainingData, UntrainedEvent,
 };
 use crate::store::rows::{self, Columns};
 use crate::store::{Appended, FeedbackLog, StoreError};
@@ -160,38 +159,7 @@ impl FeedbackLog for PostgresStore {
         let Some((rows, state)) = read.await.during("reading a user's training data")? else {
             return Ok(None);
         };
-        let mut events = Vec::with_capacity(rows.len());
-        let mut occurred_at = Vec::with_capacity(rows.len());
-        for row in &rows {
-            events.push((
-                row.text("event_id")?,
-                Feedback {
-                    context: rows::context(row)?,
-                    action: rows::action(row)?,
-                    reward: rows::reward(row)?,
-                    propensity: row.real_or_null("logged_propensity")?,
-                },
-            ));
-            occurred_at.push(rows::timestamp(row, "occurred_at")?);
-        }
-        let (mut published, mut latest_span) = (None, None);
-        if let Some(r) = &state {
-            if r.text_or_null("policy")?.is_some() {
-                published = Some(PublishedModel {
-                    model: rows::policy(r)?,
-                    report: rows::json(r, "report")?,
-                });
-            }
-            if r.text_or_null("span")?.is_some() {
-                latest_span = Some(rows::json(r, "span")?);
-            }
-        }
-        Ok(Some(TrainingData {
-            events,
-            occurred_at,
-            published,
-            latest_span,
-        }))
+        rows::training_data(&rows, state.as_ref()).map(Some)
     }
 
     async fn stored_feedback(

@@ -13,10 +13,9 @@ use sqlx::{Row, SqliteConnection};
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
 use crate::domain::ids::{EventId, UserId};
-use crate::learn::Feedback;
 use crate::store::error::During;
 use crate::store::feedback::{
-    LogRead, NewFeedback, PublishedModel, RetrainJob, StoredFeedback, TrainingData, UntrainedEvent,
+    LogRead, NewFeedback, RetrainJob, StoredFeedback, TrainingData, UntrainedEvent,
 };
 use crate::store::rows;
 use crate::store::{Appended, FeedbackLog, StoreError};
@@ -151,38 +150,7 @@ impl FeedbackLog for SqliteStore {
         let Some((rows, state)) = read.await.during("reading a user's training data")? else {
             return Ok(None);
         };
-        let mut events = Vec::with_capacity(rows.len());
-        let mut occurred_at = Vec::with_capacity(rows.len());
-        for row in &rows {
-            events.push((
-                row.try_get("event_id")?,
-                Feedback {
-                    context: rows::context(row)?,
-                    action: rows::action(row)?,
-                    reward: rows::reward(row)?,
-                    propensity: row.try_get("logged_propensity")?,
-                },
-            ));
-            occurred_at.push(rows::timestamp(row, "occurred_at")?);
-        }
-        let (mut published, mut latest_span) = (None, None);
-        if let Some(r) = &state {
-            if r.try_get::<Option<String>, _>("policy")?.is_some() {
-                published = Some(PublishedModel {
-                    model: rows::policy(r)?,
-                    report: rows::json(r, "report")?,
-                });
-            }
-            if r.try_get::<Option<String>, _>("span")?.is_some() {
-                latest_span = Some(rows::json(r, "span")?);
-            }
-        }
-        Ok(Some(TrainingData {
-            events,
-            occurred_at,
-            published,
-            latest_span,
-        }))
+        rows::training_data(&rows, state.as_ref()).map(Some)
     }
 
     async fn stored_feedback(
