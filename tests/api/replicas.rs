@@ -16,6 +16,7 @@ use crate::helpers::{ctx, ctx_json, eventually, session};
 use crate::postgres::{Replica, TestDatabase};
 
 mod load;
+mod tokens;
 
 const RETRAINS: &str = "tactician_retrains_total";
 

@@ -31,6 +31,9 @@ pub(super) async fn pool(url: &str, size: u32) -> Result<PgPool, StoreError> {
     PgPoolOptions::new()
         .max_connections(size.max(2))
         .acquire_timeout(Duration::from_secs(5))
+        // sqlx pings every connection it takes back (and closes a broken one), so a ping on
+        // every acquire too would only add a round trip to each feedback batch and read.
+        .test_before_acquire(false)
         .connect_with(options(url)?)
         .await
         .during("connecting to the database")
