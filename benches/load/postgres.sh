@@ -2,7 +2,7 @@
 # The PostgreSQL figures (docs/scaling.md), each against a baseline measured in the same run,
 # ROUNDS times (default 3), printing medians and ratios. Needs a PostgreSQL server:
 # PG_URL (default postgres://postgres@127.0.0.1:5432/postgres); every database it makes is
-# dropped on exit.
+# dropped on exit (its servers stopped first).
 #
 #   benches/load/postgres.sh feedback   # the service on PostgreSQL vs one row per transaction, and vs the service on SQLite
 #   benches/load/postgres.sh decisions  # decisions per API replica on PostgreSQL vs the bare-axum ceiling
@@ -19,10 +19,12 @@ export USERS=${USERS:-100000}
 export TOKEN="perf-admin-$(head -c 12 /dev/urandom | od -An -tx1 | tr -d ' \n')"
 PG_URL=${PG_URL:-postgres://postgres@127.0.0.1:5432/postgres}
 lua="$load_root/benches/load"
-databases=()
+# Every database this run made ends in its pid; pg_database is called in command
+# substitutions (subshells), so they are found by name, not kept in a list.
 drop_databases() {
-    for d in "${databases[@]}"; do psql -X -q "$PG_URL" -c "DROP DATABASE IF EXISTS $d WITH (FORCE)" > /dev/null 2>&1 || true; done
     cleanup
+    psql -X -At "$PG_URL" -c "SELECT datname FROM pg_database WHERE datname LIKE 'tactician\_perf\_%\_$$'" 2> /dev/null |
+        while read -r d; do psql -X -q "$PG_URL" -c "DROP DATABASE IF EXISTS $d WITH (FORCE)" > /dev/null 2>&1 || true; done
 }
 trap drop_databases EXIT
 
@@ -31,7 +33,6 @@ pg_database() {
     local name="tactician_perf_$1_$$"
     psql -X -q "$PG_URL" -c "DROP DATABASE IF EXISTS $name WITH (FORCE)" > /dev/null
     psql -X -q "$PG_URL" -c "CREATE DATABASE $name${2:+ TEMPLATE tactician_perf_$2_$$}" > /dev/null
-    databases+=("$name")
     echo "${PG_URL%/*}/$name"
 }
 
