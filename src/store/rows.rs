@@ -8,14 +8,16 @@ use crate::domain::ids::UserId;
 use crate::domain::policy_source::PolicySource;
 use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
-use crate::learn::Feedback;
 use crate::learn::gate::Verdict;
 use crate::learn::model::Model;
 use crate::learn::trainer::TrainingReport;
+use crate::learn::{Demonstration, Feedback};
 use crate::store::StoreError;
 use crate::store::feedback::{PublishedModel, StoredFeedback, TrainingData};
 use crate::store::models::{GateState, VersionRow};
+use crate::store::population::PopulationVersion;
 use crate::store::tokens::TokenRecord;
+use crate::store::users::UserSummaryRow;
 
 /// A stored row's columns by name, in the types both schemas store them as: integers are
 /// 64-bit, reals double, timestamps and JSON text, flags 0/1 on SQLite and booleans on
@@ -254,5 +256,55 @@ pub fn training_data(
         occurred_at,
         published,
         latest_span,
+    })
+}
+
+/// A row of the users list: the user, its feedback count, its gate state and the published
+/// version's columns, aliased (`v_verdict`, `v_reasons`, `v_events`, `v_ratio`) where
+/// `user_state` has a column of the same name.
+pub fn user_summary(row: &impl Columns) -> Result<UserSummaryRow, StoreError> {
+    let active = match row.int_or_null("version")? {
+        None => None,
+        Some(version) => Some(VersionRow {
+            version,
+            trained_at: timestamp(row, "trained_at")?,
+            published: row.flag("published")?,
+            verdict: verdict(&row.text("v_verdict")?)?,
+            reasons: json(row, "v_reasons")?,
+            feedback_events: row.int("v_events")?,
+            consistency_ratio: row.real_or_null("v_ratio")?,
+            policy: policy(row)?,
+            report: json(row, "report")?,
+        }),
+    };
+    Ok(UserSummaryRow {
+        user_id: user_id(row, "user_id")?,
+        feedback_events: row.int("feedback_events")?,
+        gate: gate_state(row)?,
+        active,
+    })
+}
+
+/// A row of `population_versions` as stored.
+pub fn population_version(row: &impl Columns) -> Result<PopulationVersion, StoreError> {
+    Ok(PopulationVersion {
+        version: row.int("version")?,
+        published: row.flag("published")?,
+        contributors: json(row, "contributors")?,
+        fingerprint: row.bytes("fingerprint")?,
+        feedback_events: row.int("feedback_events")?,
+        verdict: verdict(&row.text("verdict")?)?,
+        reasons: json(row, "reasons")?,
+        policy: policy(row)?,
+        report: json(row, "report")?,
+        trained_at: timestamp(row, "trained_at")?,
+    })
+}
+
+/// A demonstration's context and designated action.
+pub fn demonstration(row: &impl Columns) -> Result<Demonstration, StoreError> {
+    Ok(Demonstration {
+        context: context(row)?,
+        action: action(row)?,
     })
 }

@@ -84,14 +84,7 @@ impl Subject {
 
     async fn open(url: String, engine: Engine, place: Place) -> Self {
         let changes = Arc::new(Recorded::default());
-        let settings = StoreSettings {
-            url: url.clone(),
-            max_batch: 64,
-            batch_wait: Duration::from_millis(10),
-            sqlite_readers: 2,
-            pool_size: 4,
-        };
-        let (store, _writer) = open(&settings, changes.clone(), Arc::new(|_| ()))
+        let (store, _writer) = open(&settings(&url), changes.clone(), Arc::new(|_| ()))
             .await
             .expect("the store opens");
         Self {
@@ -105,17 +98,14 @@ impl Subject {
 
     /// Another store on the same database, as another process would open it.
     pub async fn reopen(&self) -> Arc<dyn Store> {
-        let settings = StoreSettings {
-            url: self.url.clone(),
-            max_batch: 64,
-            batch_wait: Duration::from_millis(10),
-            sqlite_readers: 2,
-            pool_size: 4,
-        };
-        open(&settings, Arc::new(Recorded::default()), Arc::new(|_| ()))
-            .await
-            .expect("the store opens again")
-            .0
+        open(
+            &settings(&self.url),
+            Arc::new(Recorded::default()),
+            Arc::new(|_| ()),
+        )
+        .await
+        .expect("the store opens again")
+        .0
     }
 
     /// Runs `sql` (portable between the engines) on a connection of its own: setup the
@@ -143,6 +133,17 @@ impl Subject {
                 conn.close().await.expect("closed");
             }
         }
+    }
+}
+
+/// The settings every subject's store opens with.
+fn settings(url: &str) -> StoreSettings {
+    StoreSettings {
+        url: url.to_string(),
+        max_batch: 64,
+        batch_wait: Duration::from_millis(10),
+        sqlite_readers: 2,
+        pool_size: 4,
     }
 }
 

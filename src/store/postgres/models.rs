@@ -11,7 +11,6 @@ use sqlx::{PgConnection, Row};
 
 use super::{Applied, PostgresStore, WriteJob};
 use crate::domain::ids::UserId;
-use crate::learn::Demonstration;
 use crate::learn::gate::Verdict;
 use crate::store::error::During;
 use crate::store::models::{GateRecord, GateRecorded, ServedPolicy, UserModelRow, VersionRow};
@@ -227,12 +226,7 @@ impl Models for PostgresStore {
         tx.commit().await.during(READING_MODEL)?;
         let demonstrations = demos
             .iter()
-            .map(|r| {
-                Ok(Demonstration {
-                    context: rows::context(r)?,
-                    action: rows::action(r)?,
-                })
-            })
+            .map(rows::demonstration)
             .collect::<Result<Vec<_>, StoreError>>()?;
         Ok(Some(UserModelRow {
             feedback_events: state.try_get("feedback_events")?,

@@ -3,7 +3,6 @@
 
 use async_trait::async_trait;
 use futures_util::TryStreamExt;
-use sqlx::postgres::PgRow;
 use sqlx::{PgConnection, Row};
 
 use super::{Applied, PostgresStore, WriteJob};
@@ -12,9 +11,7 @@ use crate::learn::Feedback;
 use crate::learn::gate::Verdict;
 use crate::store::error::During;
 use crate::store::models::ServedPolicy;
-use crate::store::population::{
-    PopulationInput, PopulationRecord, PopulationRow, PopulationVersion,
-};
+use crate::store::population::{PopulationInput, PopulationRecord, PopulationRow};
 use crate::store::rows;
 use crate::store::{Change, PopulationModels, StoreError};
 
@@ -77,23 +74,6 @@ impl WriteJob for RecordPopulation {
         };
         Ok((Some(version), changes))
     }
-}
-
-/// A row of `population_versions` as stored.
-fn population_version(r: &PgRow) -> Result<PopulationVersion, StoreError> {
-    let verdict: String = r.try_get("verdict")?;
-    Ok(PopulationVersion {
-        version: r.try_get("version")?,
-        published: r.try_get("published")?,
-        contributors: rows::json(r, "contributors")?,
-        fingerprint: r.try_get("fingerprint")?,
-        feedback_events: r.try_get("feedback_events")?,
-        verdict: rows::verdict(&verdict)?,
-        reasons: rows::json(r, "reasons")?,
-        policy: rows::policy(r)?,
-        report: rows::json(r, "report")?,
-        trained_at: rows::timestamp(r, "trained_at")?,
-    })
 }
 
 #[async_trait]
@@ -199,7 +179,7 @@ impl PopulationModels for PostgresStore {
         .during("reading the population model")?;
         let mut out = PopulationRow::default();
         for r in &rows {
-            let v = population_version(r)?;
+            let v = rows::population_version(r)?;
             if v.published {
                 out.active = Some(v.clone());
             }

@@ -16,8 +16,8 @@ use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::store::error::During;
 use crate::store::feedback::NewFeedback;
-use crate::store::models::{ServedPolicy, VersionRow};
-use crate::store::rows::{self, Columns};
+use crate::store::models::ServedPolicy;
+use crate::store::rows;
 use crate::store::users::{UserImport, UserSummaryRow};
 use crate::store::{Change, StoreError, Users};
 
@@ -302,25 +302,6 @@ impl WriteJob for ImportUser {
     }
 }
 
-/// The published version's columns of a [`Users::users`] row, aliased where `user_state`
-/// has a column of the same name; `None` without one.
-fn active_version(row: &sqlx::postgres::PgRow) -> Result<Option<VersionRow>, StoreError> {
-    let Some(version) = row.int_or_null("version")? else {
-        return Ok(None);
-    };
-    Ok(Some(VersionRow {
-        version,
-        trained_at: rows::timestamp(row, "trained_at")?,
-        published: row.flag("published")?,
-        verdict: rows::verdict(&row.text("v_verdict")?)?,
-        reasons: rows::json(row, "v_reasons")?,
-        feedback_events: row.int("v_events")?,
-        consistency_ratio: row.real_or_null("v_ratio")?,
-        policy: rows::policy(row)?,
-        report: rows::json(row, "report")?,
-    }))
-}
-
 #[async_trait]
 impl Users for PostgresStore {
     async fn users(
@@ -343,14 +324,7 @@ impl Users for PostgresStore {
         .await
         .during("listing users")?;
         rows.iter()
-            .map(|row| {
-                Ok(UserSummaryRow {
-                    user_id: rows::user_id(row, "user_id")?,
-                    feedback_events: row.int("feedback_events")?,
-                    gate: rows::gate_state(row)?,
-                    active: active_version(row)?,
-                })
-            })
+            .map(rows::user_summary)
             .collect::<Result<_, StoreError>>()
             .during("listing users")
     }

@@ -8,7 +8,6 @@ use sqlx::{Row, SqliteConnection};
 use super::SqliteStore;
 use super::group_commit::{Applied, WriteJob};
 use crate::domain::ids::UserId;
-use crate::learn::Demonstration;
 use crate::learn::gate::Verdict;
 use crate::store::error::During;
 use crate::store::models::{GateRecord, GateRecorded, ServedPolicy, UserModelRow, VersionRow};
@@ -192,12 +191,7 @@ impl Models for SqliteStore {
         tx.commit().await?;
         let demonstrations = demos
             .iter()
-            .map(|r| {
-                Ok(Demonstration {
-                    context: rows::context(r)?,
-                    action: rows::action(r)?,
-                })
-            })
+            .map(rows::demonstration)
             .collect::<Result<Vec<_>, StoreError>>()?;
         Ok(Some(UserModelRow {
             feedback_events: state.try_get("feedback_events")?,

@@ -12,9 +12,7 @@ use crate::learn::Feedback;
 use crate::learn::gate::Verdict;
 use crate::store::error::During;
 use crate::store::models::ServedPolicy;
-use crate::store::population::{
-    PopulationInput, PopulationRecord, PopulationRow, PopulationVersion,
-};
+use crate::store::population::{PopulationInput, PopulationRecord, PopulationRow};
 use crate::store::rows;
 use crate::store::{Change, PopulationModels, StoreError};
 
@@ -175,19 +173,7 @@ impl PopulationModels for SqliteStore {
         .during("reading the population model")?;
         let mut out = PopulationRow::default();
         for r in &rows {
-            let verdict: String = r.try_get("verdict")?;
-            let v = PopulationVersion {
-                version: r.try_get("version")?,
-                published: r.try_get::<i64, _>("published")? == 1,
-                contributors: rows::json(r, "contributors")?,
-                fingerprint: r.try_get("fingerprint")?,
-                feedback_events: r.try_get("feedback_events")?,
-                verdict: rows::verdict(&verdict)?,
-                reasons: rows::json(r, "reasons")?,
-                policy: rows::policy(r)?,
-                report: rows::json(r, "report")?,
-                trained_at: rows::timestamp(r, "trained_at")?,
-            };
+            let v = rows::population_version(r)?;
             if v.published {
                 out.active = Some(v.clone());
             }

@@ -12,7 +12,7 @@ use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::store::error::During;
 use crate::store::feedback::NewFeedback;
-use crate::store::models::{ServedPolicy, VersionRow};
+use crate::store::models::ServedPolicy;
 use crate::store::rows;
 use crate::store::users::{UserImport, UserSummaryRow};
 use crate::store::{Change, StoreError, Users};
@@ -256,33 +256,7 @@ impl Users for SqliteStore {
         .fetch_all(&self.pool)
         .await
         .during("listing users")?;
-        rows.iter()
-            .map(|row| {
-                let active = match row.try_get::<Option<i64>, _>("version")? {
-                    None => None,
-                    Some(version) => {
-                        let verdict: String = row.try_get("v_verdict")?;
-                        Some(VersionRow {
-                            version,
-                            trained_at: rows::timestamp(row, "trained_at")?,
-                            published: row.try_get::<i64, _>("published")? == 1,
-                            verdict: rows::verdict(&verdict)?,
-                            reasons: rows::json(row, "v_reasons")?,
-                            feedback_events: row.try_get("v_events")?,
-                            consistency_ratio: row.try_get("v_ratio")?,
-                            policy: rows::policy(row)?,
-                            report: rows::json(row, "report")?,
-                        })
-                    }
-                };
-                Ok(UserSummaryRow {
-                    user_id: rows::user_id(row, "user_id")?,
-                    feedback_events: row.try_get("feedback_events")?,
-                    gate: rows::gate_state(row)?,
-                    active,
-                })
-            })
-            .collect()
+        rows.iter().map(rows::user_summary).collect()
     }
 
     async fn erase_user(&self, user: &UserId) -> Result<bool, StoreError> {
