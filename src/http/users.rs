@@ -11,6 +11,7 @@ use super::models::{Accuracy, Status, accuracy_of, status_of};
 use super::responses::{BadUserId, WritesUnavailable};
 use super::state::AppState;
 use crate::domain::ids::UserId;
+use crate::store::users::UserPrefix;
 
 /// One line of the user list.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
@@ -47,10 +48,11 @@ pub struct UserPage {
     params(
         ("limit" = Option<u32>, Query, description = "Page size, 1 to 500 (default 50)", minimum = 1, maximum = 500),
         ("cursor" = Option<UserId>, Query, description = "next_cursor of the previous page"),
+        ("prefix" = Option<String>, Query, description = "Only users whose id starts with this (the user-id alphabet, at most 128 characters)", max_length = 128, pattern = "^[A-Za-z0-9._:-]*$"),
     ),
     responses(
         (status = 200, description = "A page of users", body = UserPage),
-        (status = 422, description = "Bad limit or cursor", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Bad limit, cursor or prefix", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn list(
@@ -65,7 +67,20 @@ pub async fn list(
             Some(UserId::parse_stored(text).map_err(|e| ApiError::field("/cursor", e.detail))?)
         }
     };
-    let rows = state.store.users(after.as_ref(), limit + 1).await?;
+    let prefix = UserPrefix::parse(query.get("prefix").unwrap_or(""))
+        .map_err(|detail| ApiError::field("/prefix", detail))?;
+    Ok(Json(page(&state, after.as_ref(), &prefix, limit).await?))
+}
+
+/// A page of at most `limit` users after `after` whose ids start with `prefix`: the list's
+/// answer, which the dashboard's users page shows too.
+pub async fn page(
+    state: &AppState,
+    after: Option<&UserId>,
+    prefix: &UserPrefix,
+    limit: u32,
+) -> Result<UserPage, ApiError> {
+    let rows = state.store.users(after, prefix, limit + 1).await?;
     let more = rows.len() > limit as usize;
     let page = &rows[..rows.len().min(limit as usize)];
     let ids: Vec<UserId> = page.iter().map(|r| r.user_id.clone()).collect();
@@ -87,7 +102,7 @@ pub async fn list(
     } else {
         None
     };
-    Ok(Json(UserPage { users, next_cursor }))
+    Ok(UserPage { users, next_cursor })
 }
 
 /// Erases everything stored for the user; idempotent. A training running for the user finds

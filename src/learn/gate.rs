@@ -77,6 +77,7 @@ pub fn check_promotion(outcome: &mut GateOutcome, settings: &GateSettings, publi
             let below = chosen.snips_high < active.snips;
             if below {
                 outcome.verdict = Verdict::Gated;
+                outcome.step = GateStep::Promotion;
             }
             format!(
                 "candidate SNIPS {:.3} [{:.3}, {:.3}] on {logged} logged decisions {} the published model's {:.3} on the {unseen} it was not trained on",
@@ -106,11 +107,78 @@ pub enum Verdict {
     Passed,
 }
 
+/// The step that settled a verdict: the one that stopped the run, or `Passed` when none
+/// did. Dashboards count verdicts by it; the reasons say the same in words.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum GateStep {
+    /// Step 1: too few events or same-context pairs.
+    Data,
+    /// Step 2: the consistency ratio is below the threshold.
+    Consistency,
+    /// Step 2: the answers do not follow the action (the answer-bias check).
+    Answers,
+    /// Step 3: no candidate could be trained.
+    Training,
+    /// Step 3: the candidate validated below the threshold.
+    Validation,
+    /// Step 4: the candidate's off-policy estimate lies below the published model's.
+    Promotion,
+    /// Every step passed.
+    Passed,
+}
+
+impl GateStep {
+    /// Every step, in the gate's order.
+    pub const ALL: [Self; 7] = [
+        Self::Data,
+        Self::Consistency,
+        Self::Answers,
+        Self::Training,
+        Self::Validation,
+        Self::Promotion,
+        Self::Passed,
+    ];
+
+    /// The stored and serialised name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Data => "data",
+            Self::Consistency => "consistency",
+            Self::Answers => "answers",
+            Self::Training => "training",
+            Self::Validation => "validation",
+            Self::Promotion => "promotion",
+            Self::Passed => "passed",
+        }
+    }
+
+    /// The step of a stored name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.as_str() == name)
+    }
+
+    /// What the step checks, for people.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Data => "collecting: too few events or same-context pairs",
+            Self::Consistency => "consistency ratio below the threshold",
+            Self::Answers => "answers that do not follow the action",
+            Self::Training => "no candidate could be trained",
+            Self::Validation => "candidate validated below the threshold",
+            Self::Promotion => "kept back by the off-policy promotion check",
+            Self::Passed => "passed every step",
+        }
+    }
+}
+
 /// A verdict with a reason for every step that was evaluated, and the candidate if trained.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GateOutcome {
     /// The verdict.
     pub verdict: Verdict,
+    /// The step that settled it.
+    pub step: GateStep,
     /// One line per evaluated step, in order; the last one explains a failure.
     pub reasons: Vec<String>,
     /// The trained candidate (present after step 3 ran, passing or not).
@@ -128,8 +196,9 @@ pub fn evaluate(
     train: impl FnOnce() -> Result<Fitted, TrainError>,
 ) -> GateOutcome {
     let mut reasons = Vec::with_capacity(3);
-    let stop = |verdict, reasons| GateOutcome {
+    let stop = |verdict, step, reasons| GateOutcome {
         verdict,
+        step,
         reasons,
         candidate: None,
         consistent: false,
@@ -141,7 +210,7 @@ pub fn evaluate(
         settings.min_events, consistency.pairs, settings.min_pairs
     ));
     if !enough {
-        return stop(Verdict::Collecting, reasons);
+        return stop(Verdict::Collecting, GateStep::Data, reasons);
     }
 
     let ratio = consistency.ratio().unwrap_or(0.0);
@@ -152,13 +221,13 @@ pub fn evaluate(
         settings.min_consistency
     ));
     if !consistent {
-        return stop(Verdict::Gated, reasons);
+        return stop(Verdict::Gated, GateStep::Consistency, reasons);
     }
     if settings.answer_bias_check {
         let (trusted, reason) = answers.judge();
         reasons.push(reason);
         if !trusted {
-            return stop(Verdict::Gated, reasons);
+            return stop(Verdict::Gated, GateStep::Answers, reasons);
         }
     }
 
@@ -166,9 +235,19 @@ pub fn evaluate(
     reasons.push(reason);
     GateOutcome {
         verdict,
+        step: step_of(verdict, candidate.is_some()),
         reasons,
         candidate,
         consistent: true,
+    }
+}
+
+/// The step that settled step 3's verdict: training, validation, or none.
+pub fn step_of(verdict: Verdict, trained: bool) -> GateStep {
+    match (verdict, trained) {
+        (Verdict::Passed, _) => GateStep::Passed,
+        (_, false) => GateStep::Training,
+        (_, true) => GateStep::Validation,
     }
 }
 

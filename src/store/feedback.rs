@@ -39,6 +39,12 @@ pub trait FeedbackLog: Send + Sync {
         user: &UserId,
         event_id: &EventId,
     ) -> Result<Option<(StoredFeedback, Vec<u8>)>, StoreError>;
+    /// The user's latest `limit` events, newest first.
+    async fn recent_feedback(
+        &self,
+        user: &UserId,
+        limit: u32,
+    ) -> Result<Vec<StoredFeedback>, StoreError>;
     /// Users waiting for a retrain: with feedback no gate run has covered.
     async fn pending_retrains(&self) -> Result<i64, StoreError>;
 }

@@ -6,6 +6,7 @@
 //!   the retrain watermark, a job's training data.
 //! - [`models`]: users' gate records, model versions and published policies.
 //! - [`users`]: the user list, erasure and bulk import.
+//! - [`fleet`]: aggregates over every user, for the dashboard.
 //! - [`population`]: the population model's inputs and versions.
 //! - [`demonstrations`]: the users' test sets.
 //! - [`tokens`]: API tokens.
@@ -28,6 +29,7 @@ pub mod demonstrations;
 pub mod error;
 pub mod exploration;
 pub mod feedback;
+pub mod fleet;
 pub mod leases;
 pub mod models;
 pub mod open;
@@ -44,6 +46,7 @@ pub use demonstrations::Demonstrations;
 pub use error::StoreError;
 pub use exploration::ExplorationSwitch;
 pub use feedback::FeedbackLog;
+pub use fleet::Fleet;
 pub use leases::Leases;
 pub use models::Models;
 pub use population::PopulationModels;
@@ -65,6 +68,7 @@ pub trait Store:
     + ExplorationSwitch
     + ChangeFeed
     + Leases
+    + Fleet
 {
 }
 
@@ -79,6 +83,7 @@ impl<T> Store for T where
         + ExplorationSwitch
         + ChangeFeed
         + Leases
+        + Fleet
 {
 }
 

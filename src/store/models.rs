@@ -9,7 +9,7 @@ use super::leases::Lease;
 use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
-use crate::learn::gate::Verdict;
+use crate::learn::gate::{GateStep, Verdict};
 use crate::learn::model::Model;
 use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::TrainingReport;
@@ -22,6 +22,8 @@ pub trait Models: Send + Sync {
     async fn record_gate(&self, record: GateRecord) -> Result<GateRecorded, StoreError>;
     /// Everything the model endpoint shows for a user; `None` for an unknown user.
     async fn user_model(&self, user: &UserId) -> Result<Option<UserModelRow>, StoreError>;
+    /// The user's last `limit` gate runs (at most [`VERDICTS_KEPT`] are kept), oldest first.
+    async fn gate_history(&self, user: &UserId, limit: u32) -> Result<Vec<GateRun>, StoreError>;
     /// Trained candidates, newest first, with versions below `before`.
     async fn versions(
         &self,
@@ -62,6 +64,8 @@ pub struct GateRecord {
     pub contributes: bool,
     /// The verdict.
     pub verdict: Verdict,
+    /// The step that settled it.
+    pub step: GateStep,
     /// Reasons per evaluated step.
     pub reasons: Vec<String>,
     /// The trained candidate, when step 3 ran.
@@ -73,6 +77,57 @@ pub struct GateRecord {
     /// The lease the gate run was claimed under: the record is refused once another claim
     /// moved the lease on. `None` records unfenced (one writer, as in tests and imports).
     pub lease: Option<Lease>,
+}
+
+impl GateRecord {
+    /// The candidate's training and validation accuracy, when one was trained.
+    pub fn accuracies(&self) -> (Option<f64>, Option<f64>) {
+        self.candidate.as_ref().map_or((None, None), |(_, report)| {
+            (
+                Some(report.train_accuracy),
+                Some(report.validation_accuracy),
+            )
+        })
+    }
+
+    /// The validation accuracy of the candidate this run publishes, if it publishes one.
+    pub fn published_accuracy(&self) -> Option<f64> {
+        self.accuracies()
+            .1
+            .filter(|_| self.verdict == Verdict::Passed)
+    }
+}
+
+/// Gate runs kept per user ([`Models::gate_history`]).
+pub const VERDICTS_KEPT: i64 = 100;
+
+/// One recorded gate run, as a user's history shows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GateRun {
+    /// Per user, from 1.
+    pub run: i64,
+    /// When it ran.
+    pub evaluated_at: Timestamp,
+    /// The verdict.
+    pub verdict: Verdict,
+    /// The step that settled it.
+    pub step: GateStep,
+    /// Reasons per evaluated step.
+    pub reasons: Vec<String>,
+    /// Feedback events it judged.
+    pub feedback_events: i64,
+    /// Their consistency ratio.
+    pub consistency_ratio: Option<f64>,
+    /// The events it judged.
+    pub span: Option<TrainingSpan>,
+    /// The candidate's training accuracy, when one was trained.
+    pub train_accuracy: Option<f64>,
+    /// The candidate's validation accuracy, when one was trained.
+    pub validation_accuracy: Option<f64>,
+    /// The candidate's version, when one was trained.
+    pub version: Option<i64>,
+    /// Whether the run published its candidate.
+    pub published: bool,
 }
 
 /// What recording a gate run did.

@@ -8,13 +8,13 @@ use crate::domain::ids::UserId;
 use crate::domain::policy_source::PolicySource;
 use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
-use crate::learn::gate::Verdict;
+use crate::learn::gate::{GateStep, Verdict};
 use crate::learn::model::Model;
 use crate::learn::trainer::TrainingReport;
 use crate::learn::{Demonstration, Feedback};
 use crate::store::StoreError;
 use crate::store::feedback::{PublishedModel, StoredFeedback, TrainingData};
-use crate::store::models::{GateState, VersionRow};
+use crate::store::models::{GateRun, GateState, VersionRow};
 use crate::store::population::PopulationVersion;
 use crate::store::tokens::TokenRecord;
 use crate::store::users::UserSummaryRow;
@@ -121,6 +121,35 @@ pub fn verdict(text: &str) -> Result<Verdict, StoreError> {
         .map_err(|_| corrupt(format!("stored verdict {text:?}")))
 }
 
+pub fn step(text: &str) -> Result<GateStep, StoreError> {
+    GateStep::parse(text).ok_or_else(|| corrupt(format!("stored gate step {text:?}")))
+}
+
+/// The columns [`gate_run`] decodes, for both stores' queries.
+pub const GATE_RUN_COLUMNS: &str = "run, evaluated_at, verdict, step, reasons, feedback_events, \
+     consistency_ratio, span, train_accuracy, validation_accuracy, version, published";
+
+/// A row of `gate_verdicts`.
+pub fn gate_run(row: &impl Columns) -> Result<GateRun, StoreError> {
+    Ok(GateRun {
+        run: row.int("run")?,
+        evaluated_at: timestamp(row, "evaluated_at")?,
+        verdict: verdict(&row.text("verdict")?)?,
+        step: step(&row.text("step")?)?,
+        reasons: json(row, "reasons")?,
+        feedback_events: row.int("feedback_events")?,
+        consistency_ratio: row.real_or_null("consistency_ratio")?,
+        span: row
+            .text_or_null("span")?
+            .map(|text| serde_json::from_str(&text).map_err(corrupt))
+            .transpose()?,
+        train_accuracy: row.real_or_null("train_accuracy")?,
+        validation_accuracy: row.real_or_null("validation_accuracy")?,
+        version: row.int_or_null("version")?,
+        published: row.flag("published")?,
+    })
+}
+
 pub fn verdict_name(v: Verdict) -> &'static str {
     match v {
         Verdict::Collecting => "collecting",
@@ -177,6 +206,11 @@ pub fn gate_state(row: &impl Columns) -> Result<Option<GateState>, StoreError> {
         evaluated_at: Timestamp::parse(evaluated.as_deref().unwrap_or("")).map_err(corrupt)?,
     }))
 }
+
+/// The columns [`stored_feedback`] decodes.
+pub const STORED_FEEDBACK_COLUMNS: &str = "event_id, user_id, decision_id, front_gap_m, \
+     rear_gap_m, rear_speed_kph, action, reward, propensity, policy_source, model_version, \
+     occurred_at, received_at";
 
 /// A stored feedback row as the API returns it.
 pub fn stored_feedback(row: &impl Columns) -> Result<StoredFeedback, StoreError> {

@@ -12,12 +12,14 @@ use crate::learn::trainer::TrainingReport;
 /// Listing, erasing and importing users.
 #[async_trait]
 pub trait Users: Send + Sync {
-    /// Users sorted by id after `after`.
+    /// Users sorted by id after `after`, those whose id starts with `prefix`.
     async fn users(
         &self,
         after: Option<&UserId>,
+        prefix: &UserPrefix,
         limit: u32,
     ) -> Result<Vec<UserSummaryRow>, StoreError>;
+
     /// Erases everything stored for the user; `false` when there was nothing. What it keeps
     /// is a hash of the user id and the erasure time, so that feedback on a decision issued
     /// before it is refused ([`crate::store::Appended::Refused`]).
@@ -28,6 +30,39 @@ pub trait Users: Send + Sync {
     /// imports. With a model the events count as trained on; without one the worker will
     /// train them. Existing event ids are left as they are.
     async fn import_user(&self, import: UserImport) -> Result<(), StoreError>;
+}
+
+/// The start of a user id, as the user list filters by it: ids that start with it sort from
+/// it, up to but not including [`UserPrefix::end`].
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct UserPrefix(String);
+
+impl UserPrefix {
+    /// Every user.
+    pub fn any() -> Self {
+        Self::default()
+    }
+
+    /// A prefix of the user-id alphabet (A-Z a-z 0-9 . _ : -), at most as long as an id.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        if text.is_empty() {
+            return Ok(Self::any());
+        }
+        UserId::parse_stored(text)
+            .map(|_| Self(text.to_string()))
+            .map_err(|e| e.detail.replace("user_id", "prefix"))
+    }
+
+    /// The prefix itself: the first id it can start.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The first text after every id it starts: `~` sorts after every character of the
+    /// alphabet, in byte order as both stores compare ids.
+    pub fn end(&self) -> String {
+        format!("{}~", self.0)
+    }
 }
 
 /// One line of the user list.

@@ -209,6 +209,7 @@ impl Worker {
             consistency_ratio: counts.ratio(),
             contributes,
             verdict,
+            step: outcome.step,
             reasons: outcome.reasons,
             candidate: outcome.candidate.map(|c| (c.model, c.report)),
             span: Some(span),

@@ -7,6 +7,7 @@ use crate::domain::ids::UserId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Demonstration;
 use crate::store::demonstrations::{NewDemonstration, StoredDemonstration};
+use crate::store::users::UserPrefix;
 use crate::store::{Appended, Change};
 
 /// The demonstration as the store should return it, from what was sent.
@@ -89,7 +90,7 @@ async fn a_demonstration_is_stored_once_and_a_retry_is_a_duplicate(s: Subject) {
     assert_eq!(shown.feedback_events, 0);
     let listed: Vec<String> = s
         .store
-        .users(None, 10)
+        .users(None, &UserPrefix::any(), 10)
         .await
         .unwrap()
         .iter()

@@ -12,7 +12,7 @@ use crate::domain::ids::{EventId, UserId};
 use crate::domain::policy_source::PolicySource;
 use crate::domain::role::Role;
 use crate::domain::timestamp::Timestamp;
-use crate::learn::gate::Verdict;
+use crate::learn::gate::{GateStep, Verdict};
 use crate::learn::learner::LearnerName;
 use crate::learn::model::Model;
 use crate::learn::network::Policy;
@@ -148,16 +148,23 @@ pub fn job(user: &str, incarnation: i64, covered_seq: i64) -> RetrainJob {
 /// A gate run for `job` with `verdict`, and a candidate of parameters `w` when given; it
 /// contributes to the population pool unless collecting.
 pub fn gate_run(job: RetrainJob, verdict: Verdict, candidate: Option<f64>) -> GateRecord {
-    let step = job.covered_seq.clamp(0, 1_000_000);
+    let at = job.covered_seq.clamp(0, 1_000_000);
+    let step = match (verdict, candidate) {
+        (Verdict::Collecting, _) => GateStep::Data,
+        (Verdict::Passed, _) => GateStep::Passed,
+        (Verdict::Gated, None) => GateStep::Consistency,
+        (Verdict::Gated, Some(_)) => GateStep::Validation,
+    };
     GateRecord {
-        feedback_events: 20 + step,
+        feedback_events: 20 + at,
         consistency_ratio: Some(0.875),
         contributes: verdict != Verdict::Collecting,
         verdict,
+        step,
         reasons: vec![format!("{verdict:?} through {}", job.covered_seq)],
         candidate: candidate.map(|w| (model(w), report(0.875))),
         span: Some(span("e1", 20)),
-        evaluated_at: Timestamp::from_unix_ms(10_000 + step),
+        evaluated_at: Timestamp::from_unix_ms(10_000 + at),
         lease: None,
         job,
     }

@@ -6,6 +6,7 @@
 //! sets it) and say they were skipped otherwise.
 
 mod changes;
+mod dashboard;
 mod database;
 mod demonstrations;
 mod exploration;

@@ -6,6 +6,7 @@ use super::fixtures::{event, gate_run, job, job_for, model, published, report, u
 use super::{Subject, conformance};
 use crate::learn::gate::Verdict;
 use crate::store::models::{GateRecord, GateRecorded, GateState, ServedPolicy, VersionRow};
+use crate::store::users::UserPrefix;
 
 /// The version a recorded gate run with a candidate of `w` stored as `version`.
 fn version_row(r: &GateRecord, version: i64, w: f64, published: bool) -> VersionRow {
@@ -293,7 +294,7 @@ async fn a_user_without_a_gate_run_yet_is_listed_and_described(s: Subject) {
     assert!(shown.pending_retrain);
     assert_eq!((shown.gate, shown.active, shown.latest), (None, None, None));
     assert!(shown.demonstrations.is_empty());
-    let listed = s.store.users(None, 10).await.unwrap();
+    let listed = s.store.users(None, &UserPrefix::any(), 10).await.unwrap();
     assert_eq!(listed.len(), 1);
     assert_eq!(listed[0].user_id, u);
     assert_eq!(listed[0].feedback_events, 1);

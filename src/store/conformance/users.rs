@@ -14,7 +14,7 @@ use crate::learn::Feedback;
 use crate::learn::gate::Verdict;
 use crate::store::feedback::NewFeedback;
 use crate::store::models::ServedPolicy;
-use crate::store::users::UserImport;
+use crate::store::users::{UserImport, UserPrefix};
 use crate::store::{Appended, Change};
 
 /// Users are listed sorted by id in pages after a given id, each with their feedback count,
@@ -39,7 +39,7 @@ async fn users_are_listed_by_id_in_pages(s: Subject) {
     let gated = gate_run(job_for(&*s.store, "c").await, Verdict::Gated, Some(0.25));
     s.store.record_gate(gated.clone()).await.unwrap();
 
-    let listed = s.store.users(None, 10).await.unwrap();
+    let listed = s.store.users(None, &UserPrefix::any(), 10).await.unwrap();
     let ids: Vec<(&str, i64)> = listed
         .iter()
         .map(|r| (r.user_id.as_str(), r.feedback_events))
@@ -49,7 +49,10 @@ async fn users_are_listed_by_id_in_pages(s: Subject) {
         let store = s.store.clone();
         let after = after.map(user);
         async move {
-            let rows = store.users(after.as_ref(), 2).await.unwrap();
+            let rows = store
+                .users(after.as_ref(), &UserPrefix::any(), 2)
+                .await
+                .unwrap();
             rows.iter()
                 .map(|r| r.user_id.to_string())
                 .collect::<Vec<_>>()
@@ -115,7 +118,7 @@ async fn erasing_a_user_removes_everything_and_revokes_their_hmi_tokens(s: Subje
     assert!(s.store.erase_user(&u).await.unwrap());
     let listed: Vec<String> = s
         .store
-        .users(None, 10)
+        .users(None, &UserPrefix::any(), 10)
         .await
         .unwrap()
         .iter()
@@ -206,7 +209,11 @@ async fn feedback_on_a_decision_issued_before_an_erasure_is_refused(s: Subject) 
         .unwrap();
     assert!(matches!(refused, Appended::Refused(_)), "{refused:?}");
     assert!(
-        s.store.users(None, 10).await.unwrap().is_empty(),
+        s.store
+            .users(None, &UserPrefix::any(), 10)
+            .await
+            .unwrap()
+            .is_empty(),
         "not re-created"
     );
     assert!(s.store.user_model(&gone).await.unwrap().is_none());
@@ -363,7 +370,7 @@ async fn an_import_without_a_model_leaves_its_events_to_the_worker(s: Subject) {
         .collect();
     assert_eq!(data.events, expected);
     assert_eq!(data.occurred_at, [Timestamp::from_unix_ms(50_000); 3]);
-    let listed = s.store.users(None, 10).await.unwrap();
+    let listed = s.store.users(None, &UserPrefix::any(), 10).await.unwrap();
     assert_eq!(
         listed
             .iter()

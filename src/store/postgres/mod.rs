@@ -17,6 +17,7 @@ pub mod connection;
 mod demonstrations;
 mod exploration;
 mod feedback;
+mod fleet;
 mod leases;
 mod models;
 mod population;

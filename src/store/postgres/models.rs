@@ -13,7 +13,9 @@ use super::{Applied, PostgresStore, WriteJob};
 use crate::domain::ids::UserId;
 use crate::learn::gate::Verdict;
 use crate::store::error::During;
-use crate::store::models::{GateRecord, GateRecorded, ServedPolicy, UserModelRow, VersionRow};
+use crate::store::models::{
+    GateRecord, GateRecorded, GateRun, ServedPolicy, UserModelRow, VersionRow,
+};
 use crate::store::rows;
 use crate::store::{Change, Models, StoreError};
 
@@ -102,12 +104,15 @@ impl WriteJob for RecordGate {
         // row's columns are qualified: `excluded` is in scope as well.
         sqlx::query(
             "INSERT INTO user_state (user_id, active_version, latest_version, verdict, reasons,
-                 gate_passed, contributes, consistency_ratio, trained_through, evaluated_at, span)
-             VALUES ($1, $2, COALESCE($3, 0), $4, $5, $6, $7, $8, $9, $10, $11)
+                 gate_passed, contributes, consistency_ratio, trained_through, evaluated_at, span,
+                 step, active_accuracy)
+             VALUES ($1, $2, COALESCE($3, 0), $4, $5, $6, $7, $8, $9, $10, $11, $12, $13)
              ON CONFLICT (user_id) DO UPDATE SET
                  active_version = COALESCE(excluded.active_version, user_state.active_version),
+                 active_accuracy = CASE WHEN excluded.active_version IS NULL
+                     THEN user_state.active_accuracy ELSE excluded.active_accuracy END,
                  latest_version = GREATEST(user_state.latest_version, excluded.latest_version),
-                 verdict = excluded.verdict, reasons = excluded.reasons,
+                 verdict = excluded.verdict, reasons = excluded.reasons, step = excluded.step,
                  gate_passed = excluded.gate_passed, contributes = excluded.contributes,
                  consistency_ratio = excluded.consistency_ratio,
                  trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at,
@@ -124,6 +129,39 @@ impl WriteJob for RecordGate {
         .bind(r.job.covered_seq)
         .bind(r.evaluated_at.to_rfc3339())
         .bind(r.span.as_ref().map(rows::to_json))
+        .bind(r.step.as_str())
+        .bind(r.published_accuracy())
+        .execute(&mut *conn)
+        .await?;
+        // The user's row is locked (above), so runs of one user number one at a time.
+        let (train, validation) = r.accuracies();
+        sqlx::query(
+            "INSERT INTO gate_verdicts (user_id, run, evaluated_at, verdict, step, reasons,
+                 feedback_events, consistency_ratio, span, train_accuracy, validation_accuracy,
+                 version, published)
+             VALUES ($1, (SELECT COALESCE(MAX(run), 0) + 1 FROM gate_verdicts WHERE user_id = $1),
+                 $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)",
+        )
+        .bind(user)
+        .bind(r.evaluated_at.to_rfc3339())
+        .bind(rows::verdict_name(r.verdict))
+        .bind(r.step.as_str())
+        .bind(rows::to_json(&r.reasons))
+        .bind(r.feedback_events)
+        .bind(r.consistency_ratio)
+        .bind(r.span.as_ref().map(rows::to_json))
+        .bind(train)
+        .bind(validation)
+        .bind(version)
+        .bind(published_version.is_some())
+        .execute(&mut *conn)
+        .await?;
+        sqlx::query(
+            "DELETE FROM gate_verdicts WHERE user_id = $1
+               AND run <= (SELECT MAX(run) FROM gate_verdicts WHERE user_id = $1) - $2",
+        )
+        .bind(user)
+        .bind(crate::store::models::VERDICTS_KEPT)
         .execute(&mut *conn)
         .await?;
         if let Some(v) = version {
@@ -238,6 +276,20 @@ impl Models for PostgresStore {
         }))
     }
 
+    async fn gate_history(&self, user: &UserId, limit: u32) -> Result<Vec<GateRun>, StoreError> {
+        let query = format!(
+            "SELECT * FROM (SELECT {} FROM gate_verdicts WHERE user_id = $1
+                 ORDER BY run DESC LIMIT $2) AS recent ORDER BY run",
+            rows::GATE_RUN_COLUMNS
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(query))
+            .bind(user.as_str())
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await
+            .during("reading gate runs")?;
+        rows.iter().map(rows::gate_run).collect()
+    }
     async fn versions(
         &self,
         user: &UserId,

@@ -19,6 +19,7 @@ pub mod connection;
 mod demonstrations;
 mod exploration;
 mod feedback;
+mod fleet;
 mod group_commit;
 mod leases;
 mod models;

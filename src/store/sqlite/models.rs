@@ -10,7 +10,9 @@ use super::group_commit::{Applied, WriteJob};
 use crate::domain::ids::UserId;
 use crate::learn::gate::Verdict;
 use crate::store::error::During;
-use crate::store::models::{GateRecord, GateRecorded, ServedPolicy, UserModelRow, VersionRow};
+use crate::store::models::{
+    GateRecord, GateRecorded, GateRun, ServedPolicy, UserModelRow, VersionRow,
+};
 use crate::store::rows;
 use crate::store::{Change, Models, StoreError};
 
@@ -92,12 +94,15 @@ impl WriteJob for RecordGate {
         // of the two is the new latest whether or not this run trained a candidate.
         sqlx::query(
             "INSERT INTO user_state (user_id, active_version, latest_version, verdict, reasons,
-                 gate_passed, contributes, consistency_ratio, trained_through, evaluated_at, span)
-             VALUES (?, ?, COALESCE(?, 0), ?, ?, ?, ?, ?, ?, ?, ?)
+                 gate_passed, contributes, consistency_ratio, trained_through, evaluated_at, span,
+                 step, active_accuracy)
+             VALUES (?, ?, COALESCE(?, 0), ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
              ON CONFLICT (user_id) DO UPDATE SET
                  active_version = COALESCE(excluded.active_version, active_version),
+                 active_accuracy = CASE WHEN excluded.active_version IS NULL THEN active_accuracy
+                     ELSE excluded.active_accuracy END,
                  latest_version = MAX(latest_version, excluded.latest_version),
-                 verdict = excluded.verdict, reasons = excluded.reasons,
+                 verdict = excluded.verdict, reasons = excluded.reasons, step = excluded.step,
                  gate_passed = excluded.gate_passed, contributes = excluded.contributes,
                  consistency_ratio = excluded.consistency_ratio,
                  trained_through = excluded.trained_through, evaluated_at = excluded.evaluated_at,
@@ -114,6 +119,40 @@ impl WriteJob for RecordGate {
         .bind(r.job.covered_seq)
         .bind(r.evaluated_at.to_rfc3339())
         .bind(r.span.as_ref().map(rows::to_json))
+        .bind(r.step.as_str())
+        .bind(r.published_accuracy())
+        .execute(&mut *conn)
+        .await?;
+        let (train, validation) = r.accuracies();
+        // The run numbers are the primary key's range per user: the next one and the
+        // trimming below read and delete a range of it.
+        sqlx::query(
+            "INSERT INTO gate_verdicts (user_id, run, evaluated_at, verdict, step, reasons,
+                 feedback_events, consistency_ratio, span, train_accuracy, validation_accuracy,
+                 version, published)
+             VALUES (?1, (SELECT COALESCE(MAX(run), 0) + 1 FROM gate_verdicts WHERE user_id = ?1),
+                 ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+        )
+        .bind(user)
+        .bind(r.evaluated_at.to_rfc3339())
+        .bind(rows::verdict_name(r.verdict))
+        .bind(r.step.as_str())
+        .bind(rows::to_json(&r.reasons))
+        .bind(r.feedback_events)
+        .bind(r.consistency_ratio)
+        .bind(r.span.as_ref().map(rows::to_json))
+        .bind(train)
+        .bind(validation)
+        .bind(version)
+        .bind(i64::from(published_version.is_some()))
+        .execute(&mut *conn)
+        .await?;
+        sqlx::query(
+            "DELETE FROM gate_verdicts WHERE user_id = ?1
+               AND run <= (SELECT MAX(run) FROM gate_verdicts WHERE user_id = ?1) - ?2",
+        )
+        .bind(user)
+        .bind(crate::store::models::VERDICTS_KEPT)
         .execute(&mut *conn)
         .await?;
         if let Some(v) = version {
@@ -201,6 +240,20 @@ impl Models for SqliteStore {
             active,
             latest,
         }))
+    }
+    async fn gate_history(&self, user: &UserId, limit: u32) -> Result<Vec<GateRun>, StoreError> {
+        let query = format!(
+            "SELECT * FROM (SELECT {} FROM gate_verdicts WHERE user_id = ?
+                 ORDER BY run DESC LIMIT ?) AS recent ORDER BY run",
+            rows::GATE_RUN_COLUMNS
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(query))
+            .bind(user.as_str())
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await
+            .during("reading gate runs")?;
+        rows.iter().map(rows::gate_run).collect()
     }
     async fn versions(
         &self,

@@ -14,7 +14,7 @@ use crate::store::error::During;
 use crate::store::feedback::NewFeedback;
 use crate::store::models::ServedPolicy;
 use crate::store::rows;
-use crate::store::users::{UserImport, UserSummaryRow};
+use crate::store::users::{UserImport, UserPrefix, UserSummaryRow};
 use crate::store::{Change, StoreError, Users};
 
 /// Creates the users of a JSON list that do not exist yet, each with the next incarnation:
@@ -210,17 +210,19 @@ impl WriteJob for ImportUser {
             .await?;
             sqlx::query(
                 "INSERT INTO user_state (user_id, active_version, latest_version, verdict, reasons,
-                     gate_passed, trained_through, evaluated_at)
-                 VALUES (?, 1, 1, 'passed', '[\"imported\"]', 1, ?, ?)
+                     gate_passed, trained_through, evaluated_at, step, active_accuracy)
+                 VALUES (?, 1, 1, 'passed', '[\"imported\"]', 1, ?, ?, 'passed', ?)
                  ON CONFLICT (user_id) DO UPDATE SET active_version = 1,
                      latest_version = MAX(latest_version, 1), verdict = 'passed',
-                     reasons = '[\"imported\"]', gate_passed = 1,
+                     reasons = '[\"imported\"]', gate_passed = 1, step = 'passed',
+                     active_accuracy = excluded.active_accuracy,
                      trained_through = MAX(trained_through, excluded.trained_through),
                      evaluated_at = excluded.evaluated_at",
             )
             .bind(u.user_id.as_str())
             .bind(last_seq)
             .bind(&at)
+            .bind(report.validation_accuracy)
             .execute(&mut *conn)
             .await?;
             changes.push(Change::Published {
@@ -240,6 +242,7 @@ impl Users for SqliteStore {
     async fn users(
         &self,
         after: Option<&UserId>,
+        prefix: &UserPrefix,
         limit: u32,
     ) -> Result<Vec<UserSummaryRow>, StoreError> {
         let rows = sqlx::query(
@@ -249,9 +252,12 @@ impl Users for SqliteStore {
                     v.feedback_events AS v_events, v.consistency_ratio AS v_ratio, v.policy, v.report
              FROM users u LEFT JOIN user_state s USING (user_id)
              LEFT JOIN model_versions v ON v.user_id = u.user_id AND v.version = s.active_version
-             WHERE u.user_id > ? ORDER BY u.user_id LIMIT ?",
+             WHERE u.user_id > ? AND u.user_id >= ? AND u.user_id < ?
+             ORDER BY u.user_id LIMIT ?",
         )
         .bind(after.map_or("", UserId::as_str))
+        .bind(prefix.as_str())
+        .bind(prefix.end())
         .bind(i64::from(limit))
         .fetch_all(&self.pool)
         .await

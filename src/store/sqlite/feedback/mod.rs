@@ -173,6 +173,24 @@ impl FeedbackLog for SqliteStore {
             .transpose()
     }
 
+    async fn recent_feedback(
+        &self,
+        user: &UserId,
+        limit: u32,
+    ) -> Result<Vec<StoredFeedback>, StoreError> {
+        let query = format!(
+            "SELECT {} FROM feedback WHERE user_id = ? ORDER BY seq DESC LIMIT ?",
+            rows::STORED_FEEDBACK_COLUMNS
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(query))
+            .bind(user.as_str())
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await
+            .during("reading a user's feedback")?;
+        rows.iter().map(rows::stored_feedback).collect()
+    }
+
     async fn pending_retrains(&self) -> Result<i64, StoreError> {
         sqlx::query_scalar(PENDING_SQL)
             .fetch_one(&self.pool)

@@ -1,0 +1,71 @@
+//! The fleet's aggregates in PostgreSQL: four grouped scans, in one snapshot.
+
+use async_trait::async_trait;
+use sqlx::Row;
+
+use super::PostgresStore;
+use crate::store::StoreError;
+use crate::store::error::During;
+use crate::store::fleet::{Fleet, FleetSummary, Tally};
+use crate::store::rows;
+
+#[async_trait]
+impl Fleet for PostgresStore {
+    async fn fleet_summary(&self, bins: u32) -> Result<FleetSummary, StoreError> {
+        const READING: &str = "reading the fleet's figures";
+        // One snapshot, so that the counts add up to the same users.
+        let mut tx = self
+            .pool
+            .begin_with("BEGIN ISOLATION LEVEL REPEATABLE READ, READ ONLY")
+            .await
+            .during(READING)?;
+        let mut tally = Tally::new(bins);
+        let statuses = sqlx::query(
+            "SELECT CASE WHEN s.active_version IS NOT NULL THEN 2
+                         WHEN s.verdict = 'gated' THEN 1 ELSE 0 END::BIGINT AS status,
+                    COUNT(*) AS n
+             FROM users u LEFT JOIN user_state s USING (user_id) GROUP BY 1",
+        )
+        .fetch_all(&mut *tx)
+        .await
+        .during(READING)?;
+        for row in &statuses {
+            tally.status(row.try_get("status")?, row.try_get("n")?);
+        }
+        let steps = sqlx::query(
+            "SELECT verdict, step, COUNT(*) AS n FROM user_state
+             WHERE verdict IS NOT NULL AND step IS NOT NULL GROUP BY verdict, step",
+        )
+        .fetch_all(&mut *tx)
+        .await
+        .during(READING)?;
+        for row in &steps {
+            let verdict = rows::verdict(&row.try_get::<String, _>("verdict")?)?;
+            let step = rows::step(&row.try_get::<String, _>("step")?)?;
+            tally.step(verdict, step, row.try_get("n")?);
+        }
+        // fleet::bin_of in SQL: the same product, floored.
+        let histograms = sqlx::query(
+            "SELECT FALSE AS accuracy,
+                    LEAST(FLOOR(consistency_ratio * $1)::BIGINT, $1 - 1) AS bin, COUNT(*) AS n
+             FROM user_state WHERE consistency_ratio IS NOT NULL GROUP BY 2
+             UNION ALL
+             SELECT TRUE, LEAST(FLOOR(active_accuracy * $1)::BIGINT, $1 - 1), COUNT(*)
+             FROM user_state WHERE active_version IS NOT NULL AND active_accuracy IS NOT NULL
+             GROUP BY 2",
+        )
+        .bind(i64::from(bins.max(1)))
+        .fetch_all(&mut *tx)
+        .await
+        .during(READING)?;
+        for row in &histograms {
+            tally.bin(
+                row.try_get("accuracy")?,
+                row.try_get("bin")?,
+                row.try_get("n")?,
+            );
+        }
+        tx.commit().await.during(READING)?;
+        Ok(tally.done())
+    }
+}
