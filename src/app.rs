@@ -25,6 +25,8 @@ use crate::serving::follow::Follower;
 use crate::store::changes::CHANGES_KEPT;
 use crate::store::open::{Engine, StoreSettings};
 use crate::store::{ChangeSink, Store};
+use crate::ui::UiSettings;
+use crate::ui::session::{CookiePolicy, SessionKey};
 use crate::worker::Worker;
 
 /// Why the service could not start or stopped with an error.
@@ -134,6 +136,8 @@ pub async fn run(
         shutdown.clone(),
     ));
 
+    tracker.spawn(sample_activity(Arc::clone(&metrics), shutdown.clone()));
+
     let worker = Arc::new(Worker::new(
         Arc::clone(&store),
         worker_settings,
@@ -154,6 +158,16 @@ pub async fn run(
         evaluation: Arc::new(EvaluationCache::default()),
         tokens,
         rate_limit: TokenRateLimit::new(args.rate_limit_per_second).map(Arc::new),
+        ui: Arc::new(UiSettings {
+            key: SessionKey::new(&secret).map_err(AppError::Settings)?,
+            cookie: CookiePolicy {
+                secure: !args.dashboard.ui_insecure_cookie,
+                lifetime_secs: args.dashboard.ui_session_secs,
+            },
+            min_consistency: args.min_consistency,
+            min_validation_accuracy: args.min_validation_accuracy,
+            started_ms: Timestamp::unix_ms_now(),
+        }),
     });
     let address = listener.local_addr()?;
     let surface = if args.role == crate::config::ProcessRole::Worker {
@@ -276,4 +290,16 @@ async fn warm(store: Arc<dyn Store>, cache: Arc<PolicyCache>) {
         duration_ms = started.elapsed().as_millis() as u64,
         "models loaded"
     );
+}
+
+/// Samples this process's counters once a minute (the first at once), for the dashboard's
+/// decisions and feedback per minute.
+async fn sample_activity(metrics: Arc<Metrics>, shutdown: CancellationToken) {
+    let mut tick = tokio::time::interval(Duration::from_secs(60));
+    loop {
+        tokio::select! {
+            () = shutdown.cancelled() => return,
+            _ = tick.tick() => metrics.sample_activity(Timestamp::unix_ms_now()),
+        }
+    }
 }

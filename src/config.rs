@@ -1,6 +1,7 @@
 //! Settings of `tactician serve`: every one a flag and a `TACTICIAN_*` variable, with
 //! defaults that work with zero set-up.
 
+mod dashboard;
 mod decisions;
 
 use std::net::SocketAddr;
@@ -13,6 +14,7 @@ use crate::learn::hyperparams::{HyperparamError, Hyperparams};
 use crate::learn::learner::{LearnerName, parse_learners};
 use crate::learn::selection::{SelectionMethod, SelectionSettings};
 use crate::worker::{RetrainTiming, WorkerSettings};
+pub use dashboard::DashboardArgs;
 pub use decisions::DecisionArgs;
 
 /// Which parts of the service this process runs.
@@ -220,6 +222,10 @@ pub struct ServeArgs {
     /// Exploration and the safety envelope.
     #[command(flatten)]
     pub decisions: DecisionArgs,
+
+    /// The dashboard's sessions.
+    #[command(flatten)]
+    pub dashboard: DashboardArgs,
 }
 
 impl ServeArgs {

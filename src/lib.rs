@@ -14,6 +14,7 @@
 //! - [`worker`]: the background retraining worker: schedule, training threads, the gate
 //!   run, the population model.
 //! - [`http`]: routes, middleware, errors, extractors, request parsing and the handlers.
+//! - [`ui`]: the dashboard's pages under `/ui`, rendered on the server from the same reads.
 //! - [`auth`]: what each token role may call, token secrets, the token registry.
 //! - [`metrics`]: the Prometheus metrics.
 //! - [`config`]: the settings of `tactician serve` and the process role.
@@ -33,4 +34,5 @@ pub mod metrics;
 pub mod serving;
 pub mod sim;
 pub mod store;
+pub mod ui;
 pub mod worker;

@@ -122,6 +122,16 @@ impl TokenRegistry {
         })
     }
 
+    /// The role of the active token `id`; `None` once it is revoked (or never was).
+    pub fn active_role(&self, id: &str) -> Option<Role> {
+        self.snapshot
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+            .active
+            .get(id)
+            .map(|t| t.record.role)
+    }
+
     /// Re-reads the tokens if their stored version changed.
     pub async fn refresh(&self, store: &dyn Store) -> Result<(), StoreError> {
         let version = store.tokens_version().await?;

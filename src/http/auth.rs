@@ -40,6 +40,8 @@ pub fn permission<'a>(method: &Method, route: &str, user: Option<&'a str>) -> Pe
     let user_or_deny = |f: fn(&'a str) -> Permission<'a>| user.map_or(Permission::Admin, f);
     match (method.as_str(), route) {
         (_, "/healthz" | "/readyz" | "/openapi.json") => Permission::Public,
+        // The dashboard checks its own sessions (crate::ui::session).
+        (_, r) if r == "/ui" || r.starts_with("/ui/") => Permission::Public,
         ("POST", "/v1/users/{user_id}/decisions") => user_or_deny(Permission::Decide),
         ("POST", "/v1/decisions/batch") => Permission::DecideBatch,
         ("POST", "/v1/users/{user_id}/feedback" | "/v1/users/{user_id}/demonstrations") => {

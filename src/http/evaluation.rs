@@ -93,7 +93,15 @@ pub async fn evaluation(
     State(state): State<AppState>,
     query: QueryParams,
 ) -> Result<Json<Evaluation>, ApiError> {
-    let users = match query.get("users") {
+    let evaluation = evaluate(&state, query.get("users")).await?;
+    Ok(Json((*evaluation).clone()))
+}
+
+/// The evaluation of the comma-separated `users` (by default the first 200 with
+/// demonstrations), from the cache while nothing it depends on changed; the dashboard's
+/// evaluation page shows the same.
+pub async fn evaluate(state: &AppState, users: Option<&str>) -> Result<Arc<Evaluation>, ApiError> {
+    let users = match users {
         Some(text) => parse_users(text)?,
         None => {
             state
@@ -113,7 +121,7 @@ pub async fn evaluation(
             && c.users == users
             && c.generation == generation
         {
-            return Ok(Json((*c.evaluation).clone()));
+            return Ok(Arc::clone(&c.evaluation));
         }
     }
     let demos = state.store.demonstrations(&users).await?;
@@ -148,7 +156,7 @@ pub async fn evaluation(
         generation,
         evaluation: Arc::clone(&evaluation),
     });
-    Ok(Json((*evaluation).clone()))
+    Ok(evaluation)
 }
 
 fn compute(

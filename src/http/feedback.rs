@@ -305,6 +305,7 @@ pub async fn post_feedback(
         })
         .await?;
     if matches!(outcome, Appended::Created(_)) {
+        state.metrics.record_feedback();
         state.worker_notify.notify_waiters();
     }
     answer(outcome)

@@ -169,9 +169,9 @@ pub struct EdgeSettings {
     pub cors_allowed_origins: Vec<String>,
 }
 
-/// Every route: its template and its handlers.
-fn routes() -> [(&'static str, MethodRouter<AppState>); 17] {
-    [
+/// Every route: its template and its handlers; the dashboard's last.
+fn routes() -> Vec<(&'static str, MethodRouter<AppState>)> {
+    let mut routes = vec![
         ("/v1/users/{user_id}/decisions", post(decisions::decide)),
         ("/v1/decisions/batch", post(decisions::batch)),
         (
@@ -198,7 +198,9 @@ fn routes() -> [(&'static str, MethodRouter<AppState>); 17] {
             "/v1/exploration",
             get(exploration::get_switch).put(exploration::put_switch),
         ),
-    ]
+    ];
+    routes.extend(crate::ui::routes());
+    routes
 }
 
 /// Which routes a process serves.

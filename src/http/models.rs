@@ -22,7 +22,7 @@ use crate::learn::span::TrainingSpan;
 use crate::learn::trainer::TrainingReport;
 use crate::learn::trainer::{CurvePoint, StopReason};
 use crate::metrics::DecisionTally;
-use crate::store::models::{GateState, VersionRow};
+use crate::store::models::{GateState, UserModelRow, VersionRow};
 use crate::store::population::PopulationVersion;
 
 /// A user's or the population's model status.
@@ -245,6 +245,12 @@ pub async fn user_model(
         .user_model(&user)
         .await?
         .ok_or_else(|| ApiError::NotFound(format!("no data is stored for user {user}")))?;
+    Ok(Json(user_model_view(&state, &user, &row)))
+}
+
+/// What the model endpoint answers for `user`, whose stored state is `row`; the dashboard's
+/// user page shows the same.
+pub fn user_model_view(state: &AppState, user: &UserId, row: &UserModelRow) -> UserModel {
     let shown = row.active.as_ref().or(row.latest.as_ref());
     let policy_source = if row.active.is_some() {
         PolicySource::Personal
@@ -253,7 +259,7 @@ pub async fn user_model(
     } else {
         PolicySource::Default
     };
-    Ok(Json(UserModel {
+    UserModel {
         user_id: user.to_string(),
         status: status_of(row.active.is_some(), row.gate.as_ref()),
         policy_source,
@@ -266,7 +272,7 @@ pub async fn user_model(
         accuracy: accuracy_of(shown, &row.demonstrations),
         trained_at: shown.map(|v| v.trained_at),
         training: shown.map(|v| training_view(&v.report, &v.policy)),
-    }))
+    }
 }
 
 /// A user's trained candidates, newest first.
@@ -316,17 +322,7 @@ pub async fn versions(
     let versions: Vec<VersionView> = rows
         .iter()
         .take(limit as usize)
-        .map(|v| VersionView {
-            version: v.version,
-            trained_at: v.trained_at,
-            published: v.published,
-            verdict: v.verdict,
-            reasons: v.reasons.clone(),
-            feedback_events: v.feedback_events,
-            consistency_ratio: v.consistency_ratio,
-            accuracy: accuracy_of(Some(v), &row.demonstrations),
-            training: training_view(&v.report, &v.policy),
-        })
+        .map(|v| version_view(v, &row.demonstrations))
         .collect();
     let next_cursor = if more {
         versions.last().map(|v| v.version.to_string())
@@ -337,6 +333,21 @@ pub async fn versions(
         versions,
         next_cursor,
     }))
+}
+
+/// A trained candidate as the versions endpoint shows it, tested on `demos`.
+pub fn version_view(v: &VersionRow, demos: &[Demonstration]) -> VersionView {
+    VersionView {
+        version: v.version,
+        trained_at: v.trained_at,
+        published: v.published,
+        verdict: v.verdict,
+        reasons: v.reasons.clone(),
+        feedback_events: v.feedback_events,
+        consistency_ratio: v.consistency_ratio,
+        accuracy: accuracy_of(Some(v), demos),
+        training: training_view(&v.report, &v.policy),
+    }
 }
 
 fn population_accuracy(v: Option<&PopulationVersion>) -> Accuracy {
@@ -355,6 +366,11 @@ fn population_accuracy(v: Option<&PopulationVersion>) -> Accuracy {
     responses((status = 200, description = "The population model state", body = PopulationModel))
 )]
 pub async fn population(State(state): State<AppState>) -> Result<Json<PopulationModel>, ApiError> {
+    Ok(Json(population_view(&state).await?))
+}
+
+/// What the population endpoint answers; the dashboard's fleet page shows the same.
+pub async fn population_view(state: &AppState) -> Result<PopulationModel, ApiError> {
     let row = state.store.population_model().await?;
     let shown = row.active.as_ref().or(row.latest.as_ref());
     let gate = row.latest.as_ref().map(|v| GateState {
@@ -364,7 +380,7 @@ pub async fn population(State(state): State<AppState>) -> Result<Json<Population
         span: None,
         evaluated_at: v.trained_at,
     });
-    Ok(Json(PopulationModel {
+    Ok(PopulationModel {
         status: status_of(row.active.is_some(), gate.as_ref()),
         active_version: row.active.as_ref().map(|v| v.version),
         contributors: shown.map(|v| v.contributors.clone()).unwrap_or_default(),
@@ -374,5 +390,5 @@ pub async fn population(State(state): State<AppState>) -> Result<Json<Population
         trained_at: shown.map(|v| v.trained_at),
         training: shown.map(|v| training_view(&v.report, &v.policy)),
         decisions: state.metrics.decisions_by_source(),
-    }))
+    })
 }

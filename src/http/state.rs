@@ -52,6 +52,8 @@ pub struct Services {
     pub tokens: Arc<TokenRegistry>,
     /// Per-token rate limit, when configured.
     pub rate_limit: Option<Arc<TokenRateLimit>>,
+    /// The dashboard's settings.
+    pub ui: Arc<crate::ui::UiSettings>,
 }
 
 /// Settings the handlers use.

@@ -3,6 +3,7 @@
 //! strategy, exploration and constraint with the sum of their propensities, retrains by
 //! verdict, trainings running, write batch sizes, and the retrain queue (read at scrape).
 
+pub mod activity;
 mod sharded;
 
 use std::time::Duration;
@@ -79,6 +80,10 @@ pub struct Metrics {
     /// 1 while this process's retraining worker runs (it holds the database's worker lock).
     pub worker_active: Gauge,
     write_batch: Histogram,
+    /// Feedback events this process stored.
+    feedback: Counter,
+    /// Decisions and feedback per minute, for the dashboard.
+    pub activity: activity::Activity,
 }
 
 /// One (method, route, status) latency series, as [`Metrics::request_series`] hands it out.
@@ -163,6 +168,12 @@ impl Default for Metrics {
             "Write requests committed per transaction",
             write_batch.clone(),
         );
+        let feedback = Counter::default();
+        registry.register(
+            "feedback_stored",
+            "Feedback events this process stored (retries of stored events not counted)",
+            feedback.clone(),
+        );
         Self {
             registry,
             latency,
@@ -173,6 +184,8 @@ impl Default for Metrics {
             retrain_queue,
             worker_active,
             write_batch,
+            feedback,
+            activity: activity::Activity::default(),
         }
     }
 }
@@ -266,6 +279,30 @@ impl Metrics {
                 outcome: outcome.as_str().to_string(),
             })
             .inc();
+    }
+
+    /// Counts a feedback event stored.
+    pub fn record_feedback(&self) {
+        self.feedback.inc();
+    }
+
+    /// Decisions served and feedback stored by this process so far.
+    pub fn totals(&self) -> (u64, u64) {
+        let decisions = self
+            .decisions
+            .iter()
+            .flatten()
+            .flatten()
+            .flatten()
+            .map(ShardedCounter::get)
+            .sum();
+        (decisions, self.feedback.get())
+    }
+
+    /// Samples the totals into [`Metrics::activity`] at `at_ms`.
+    pub fn sample_activity(&self, at_ms: i64) {
+        let (decisions, feedback) = self.totals();
+        self.activity.sample(at_ms, decisions, feedback);
     }
 
     /// Records the size of a committed write batch.

@@ -164,6 +164,17 @@ impl DecisionKey {
         now_ms: i64,
         ttl_ms: i64,
     ) -> Result<DecisionClaims, DecisionIdError> {
+        let claims = self.read(user, id)?;
+        let issued_ms = claims.issued_ms;
+        if now_ms.saturating_sub(issued_ms) >= ttl_ms || issued_ms > now_ms.saturating_add(60_000) {
+            return Err(DecisionIdError::Expired);
+        }
+        Ok(claims)
+    }
+
+    /// What a decision id for `user` carries, checked to be this key's but not for its
+    /// lifetime: for showing how a stored event's decision was made.
+    pub fn read(&self, user: &UserId, id: &str) -> Result<DecisionClaims, DecisionIdError> {
         let bytes = URL_SAFE_NO_PAD
             .decode(id)
             .map_err(|_| DecisionIdError::Malformed)?;
@@ -229,9 +240,6 @@ impl DecisionKey {
             }
         };
         let version = i64::from_be_bytes(word(version_at));
-        if now_ms.saturating_sub(issued_ms) >= ttl_ms || issued_ms > now_ms.saturating_add(60_000) {
-            return Err(DecisionIdError::Expired);
-        }
         Ok(DecisionClaims {
             issued_ms,
             nonce,

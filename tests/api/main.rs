@@ -16,6 +16,7 @@ mod concurrency;
 mod connections;
 mod cors;
 mod crash;
+mod dashboard;
 mod decisions;
 mod deploy;
 mod docs;
