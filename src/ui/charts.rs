@@ -53,9 +53,18 @@ pub struct Marker {
     pub label: String,
 }
 
+/// What the x axis of a bar chart is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Axis {
+    /// Each bar is a category, labelled under its middle.
+    Categories,
+    /// The bars are equal bins over [0, 1], the axis ticked every 0.1.
+    Unit,
+}
+
 /// A bar chart of `bars` in order, on a y axis from 0 to the largest value, with an optional
 /// marker (a threshold on a histogram's axis).
-pub fn bars(id: &str, caption: &str, bars: &[Bar], marker: Option<&Marker>) -> Markup {
+pub fn bars(id: &str, caption: &str, bars: &[Bar], axis: Axis, marker: Option<&Marker>) -> Markup {
     let (plot_w, plot_h) = (WIDTH - LEFT - RIGHT, HEIGHT - TOP - BOTTOM);
     let top = bars.iter().map(|b| b.value).fold(0.0, f64::max).max(1.0);
     let slot = plot_w / bars.len().max(1) as f64;
@@ -74,8 +83,15 @@ pub fn bars(id: &str, caption: &str, bars: &[Bar], marker: Option<&Marker>) -> M
                     fill="#3d7fc4" data-value=(bar.value) {
                     title { (bar.title) }
                 }
-                @if i % every == 0 && !bar.label.is_empty() {
+                @if axis == Axis::Categories && i % every == 0 && !bar.label.is_empty() {
                     text x=(n(x + (slot - gap) / 2.0)) y=(n(TOP + plot_h + 14.0)) text-anchor="middle" { (bar.label) }
+                }
+            }
+            @if axis == Axis::Unit {
+                @for k in 0..=10 {
+                    @let x = LEFT + plot_w * f64::from(k) / 10.0;
+                    line x1=(n(x)) y1=(n(TOP + plot_h)) x2=(n(x)) y2=(n(TOP + plot_h + 4.0)) stroke="#8a96a3" {}
+                    text x=(n(x)) y=(n(TOP + plot_h + 16.0)) text-anchor="middle" { (format!("{:.1}", f64::from(k) / 10.0)) }
                 }
             }
             @if let Some(m) = marker {
@@ -98,16 +114,31 @@ fn fmt_count(x: f64) -> String {
     }
 }
 
-/// The colour of a value in [0, 1]: from pale yellow (0) to dark blue (1).
+/// The lowest value the heat map's scale tells apart: a two-armed choice at random is right
+/// half the time, so accuracies below it all get the palest colour.
+pub const SCALE_FLOOR: f64 = 0.5;
+
+/// The colour of an accuracy: from pale yellow ([`SCALE_FLOOR`] and below) to dark blue (1).
 pub fn shade(value: f64) -> String {
-    let t = value.clamp(0.0, 1.0);
-    let mix = |a: f64, b: f64| (a + (b - a) * t).round() as u8;
-    format!(
-        "#{:02x}{:02x}{:02x}",
-        mix(255.0, 8.0),
-        mix(247.0, 48.0),
-        mix(188.0, 107.0)
-    )
+    // Three stops, so that the middle of the scale is a colour rather than a grey.
+    const STOPS: [[f64; 3]; 3] = [
+        [255.0, 247.0, 188.0],
+        [65.0, 182.0, 196.0],
+        [8.0, 48.0, 107.0],
+    ];
+    let t = 2.0 * ((value - SCALE_FLOOR) / (1.0 - SCALE_FLOOR)).clamp(0.0, 1.0);
+    let (from, to, t) = if t <= 1.0 {
+        (STOPS[0], STOPS[1], t)
+    } else {
+        (STOPS[1], STOPS[2], t - 1.0)
+    };
+    let mix = |k: usize| (from[k] + (to[k] - from[k]) * t).round() as u8;
+    format!("#{:02x}{:02x}{:02x}", mix(0), mix(1), mix(2))
+}
+
+/// Whether text on [`shade`]'s colour of `value` reads better white.
+fn dark(value: f64) -> bool {
+    value > SCALE_FLOOR + 0.6 * (1.0 - SCALE_FLOOR)
 }
 
 /// A heat map of `cells[i][j]` (in [0, 1]; `None` is drawn grey), with `rows` down the side
@@ -121,8 +152,10 @@ pub fn heat_map(
     cells: &[Vec<Option<f64>>],
     describe: impl Fn(usize, usize) -> String,
 ) -> Markup {
-    let cell = (480.0 / columns.len().max(rows.len()).max(1) as f64).clamp(2.0, 28.0);
+    let cell = (480.0 / columns.len().max(rows.len()).max(1) as f64).clamp(2.0, 44.0);
     let labelled = cell >= 10.0;
+    // Values are written in the cells while they fit.
+    let written = cell >= 36.0;
     let margin = if labelled { 90.0 } else { 8.0 };
     let (width, height) = (
         margin + cell * columns.len() as f64 + 70.0,
@@ -146,15 +179,20 @@ pub fn heat_map(
                         fill=(value.map_or_else(|| "#d5dbe1".to_string(), shade)) {
                         title { (describe(i, j)) }
                     }
+                    @if let (true, Some(v)) = (written, value) {
+                        text x=(n(margin + cell * (j as f64 + 0.5))) y=(n(margin + cell * (i as f64 + 0.6)))
+                            text-anchor="middle" fill=(if dark(*v) { "#fff" } else { "#1d2733" }) { (format!("{v:.2}")) }
+                    }
                 }
             }
             // The legend: the scale from 0 to 1.
             @let x = margin + cell * columns.len() as f64 + 16.0;
             @for k in 0..10 {
-                rect x=(n(x)) y=(n(margin + 12.0 * (9 - k) as f64)) width="14" height="12" fill=(shade(f64::from(k) / 9.0)) {}
+                rect x=(n(x)) y=(n(margin + 12.0 * (9 - k) as f64)) width="14" height="12"
+                    fill=(shade(SCALE_FLOOR + (1.0 - SCALE_FLOOR) * f64::from(k) / 9.0)) {}
             }
             text x=(n(x + 18.0)) y=(n(margin + 10.0)) { "1" }
-            text x=(n(x + 18.0)) y=(n(margin + 118.0)) { "0" }
+            text x=(n(x + 18.0)) y=(n(margin + 118.0)) { "≤ " (SCALE_FLOOR) }
         }))
     }
 }
@@ -249,7 +287,7 @@ mod tests {
             at: 0.6,
             label: "threshold 0.6".into(),
         };
-        let svg = bars("h", "A histogram", &data, Some(&marker)).into_string();
+        let svg = bars("h", "A histogram", &data, Axis::Unit, Some(&marker)).into_string();
         assert_eq!(marks(&svg), 20);
         assert!(svg.contains("<title>bin 7: 1</title>"));
         assert!(svg.contains("threshold 0.6"));
@@ -267,6 +305,7 @@ mod tests {
         assert_eq!(marks(&svg), 4);
         assert!(svg.contains("a&lt;b on c") && !svg.contains("a<b"));
         assert_eq!(shade(0.0), "#fff7bc");
+        assert_eq!(shade(SCALE_FLOOR), "#fff7bc");
         assert_eq!(shade(1.0), "#08306b");
     }
 

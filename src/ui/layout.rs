@@ -197,7 +197,8 @@ h1 { font-size: 1.5rem; margin: .5rem 0 1rem; }
 h2 { font-size: 1.15rem; margin: 2rem 0 .5rem; }
 section.chart { display: flex; flex-wrap: wrap; gap: 1.5rem; align-items: flex-start; background: #fff; padding: 1rem; border-radius: 6px; box-shadow: 0 1px 2px #0002; }
 svg { background: #fff; max-width: 100%; height: auto; }
-svg text { font-size: 11px; fill: #3b4754; }
+svg text { font-size: 11px; }
+svg text:not([fill]) { fill: #3b4754; }
 table { border-collapse: collapse; font-size: .85rem; background: #fff; }
 th, td { padding: .2rem .6rem; border-bottom: 1px solid #e3e8ee; text-align: left; }
 td.n, th.n { text-align: right; font-variant-numeric: tabular-nums; }

@@ -11,7 +11,9 @@ use reqwest::header::{HeaderMap, LOCATION, SET_COOKIE};
 use serde_json::json;
 use tactician::sim::subjects::PANEL;
 
-use crate::helpers::{TestApp, session};
+use std::time::Duration;
+
+use crate::helpers::{TestApp, eventually, session};
 
 /// A client that does not follow redirects, so that `303`s can be seen, with the session
 /// cookie it was given, if any.
@@ -183,4 +185,9 @@ pub async fn seed_fleet(app: &TestApp) {
     for name in FLEET {
         app.settled_model(name).await;
     }
+    eventually(Duration::from_secs(60), "the population model", || async {
+        let (_, p) = app.get("/v1/population/model").await;
+        (p["status"] == "active").then_some(())
+    })
+    .await;
 }

@@ -14,7 +14,7 @@ use crate::http::models::population_view;
 use crate::http::state::AppState;
 use crate::metrics::activity::Minute;
 use crate::store::fleet::FleetSummary;
-use crate::ui::charts::{Bar, Marker, bars};
+use crate::ui::charts::{Axis, Bar, Marker, bars};
 use crate::ui::layout::{PageError, Section, html_response, page};
 use crate::ui::session::Viewer;
 
@@ -71,7 +71,7 @@ fn statuses(fleet: &FleetSummary) -> Markup {
     html! {
         h2 { "Users by status" }
         section.chart {
-            (bars("chart-status", "Users by status", &data, None))
+            (bars("chart-status", "Users by status", &data, Axis::Categories, None))
             table #statuses {
                 thead { tr { th { "status" } th.n { "users" } } }
                 tbody {
@@ -98,7 +98,7 @@ fn verdicts(fleet: &FleetSummary) -> Markup {
     html! {
         h2 { "Latest gate verdicts, by the step that settled them" }
         section.chart {
-            (bars("chart-steps", "Latest verdicts by step", &data, None))
+            (bars("chart-steps", "Latest verdicts by step", &data, Axis::Categories, None))
             table #steps {
                 thead { tr { th { "verdict" } th { "step" } th { "why" } th.n { "users" } } }
                 tbody {
@@ -140,7 +140,7 @@ fn distribution(id: &str, title: &str, counts: &[i64], threshold: f64, setting: 
     html! {
         h2 { (title) }
         section.chart {
-            (bars(&format!("chart-{id}"), title, &data, Some(&marker)))
+            (bars(&format!("chart-{id}"), title, &data, Axis::Unit, Some(&marker)))
             div.scroll {
                 table {
                     thead { tr { th { "from" } th { "to" } th.n { "users" } } }
@@ -186,8 +186,8 @@ fn activity(minutes: &[Minute], decisions: u64, feedback: u64, started_ms: i64) 
             (figure("feedback", "Feedback events stored", &feedback.to_string()))
         }
         section.chart {
-            (bars("chart-decisions", "Decisions per minute", &series(|m| m.decisions, "decisions"), None))
-            (bars("chart-feedback", "Feedback per minute", &series(|m| m.feedback, "feedback events"), None))
+            (bars("chart-decisions", "Decisions per minute", &series(|m| m.decisions, "decisions"), Axis::Categories, None))
+            (bars("chart-feedback", "Feedback per minute", &series(|m| m.feedback, "feedback events"), Axis::Categories, None))
             div.scroll {
                 table {
                     thead { tr { th { "from" } th { "to" } th.n { "decisions" } th.n { "feedback" } } }

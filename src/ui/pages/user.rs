@@ -12,6 +12,7 @@ use super::{figure, ratio};
 use crate::domain::ids::UserId;
 use crate::http::models::{UserModel, user_model_view, version_view};
 use crate::http::state::AppState;
+use crate::learn::span::SpanReason;
 use crate::serving::decision_id::DecisionClaims;
 use crate::store::models::GateRun;
 use crate::store::models::VERDICTS_KEPT;
@@ -191,7 +192,7 @@ fn gate_history(runs: &[GateRun], min_accuracy: f64) -> Markup {
                                     td.n { (ratio(r.train_accuracy)) }
                                     td.n { (ratio(r.validation_accuracy)) }
                                     td.n { (r.version.map_or("–".into(), |v| v.to_string())) }
-                                    td { (r.span.as_ref().map_or("–".into(), |s| format!("{} events, {:?}", s.events, s.reason).to_lowercase())) }
+                                    td { (r.span.as_ref().map_or("–".into(), |s| format!("{} events, {}", s.events, span_reason(s.reason)))) }
                                 }
                             }
                         }
@@ -199,6 +200,16 @@ fn gate_history(runs: &[GateRun], min_accuracy: f64) -> Markup {
                 }
             }
         }
+    }
+}
+
+/// Why a gate run judged the span it did, in words.
+fn span_reason(reason: SpanReason) -> &'static str {
+    match reason {
+        SpanReason::WholeHistory => "the whole history",
+        SpanReason::RecentConsistent => "the recent events: consistent where the history is not",
+        SpanReason::Disagreement => "the recent events: the model disagreed with them",
+        SpanReason::Continued => "the recent span, continued",
     }
 }
 
