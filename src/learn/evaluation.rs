@@ -30,21 +30,59 @@ fn share(hits: impl Iterator<Item = bool>) -> Option<f64> {
     (n > 0).then(|| hit as f64 / n as f64)
 }
 
+/// Model decisions below which [`cross_matrix`] stays on the calling thread.
+const PARALLEL_FROM: usize = 100_000;
+
 /// `matrix[i][j]`: accuracy of model j on test set i; `None` where model j is missing or
 /// test set i is empty.
+///
+/// 200 users with 48 demonstrations each are 1.9 million decisions (about 0.1 s on one
+/// core), so each context is normalised once, not once per model, and a large matrix is
+/// computed on every core, a band of rows each. The result is the same on any number.
 pub fn cross_matrix(
     test_sets: &[&[Demonstration]],
     models: &[Option<&Model>],
 ) -> Vec<Vec<Option<f64>>> {
-    test_sets
+    let normalised: Vec<Vec<_>> = test_sets
         .iter()
         .map(|tests| {
-            models
+            tests
                 .iter()
-                .map(|m| m.and_then(|p| test_accuracy(p, tests)))
+                .map(|d| (d.context.normalised(), d.action))
                 .collect()
         })
-        .collect()
+        .collect();
+    let row = |tests: &Vec<_>| -> Vec<Option<f64>> {
+        models
+            .iter()
+            .map(|m| {
+                m.and_then(|p| {
+                    share(
+                        tests
+                            .iter()
+                            .map(|(x, action)| p.decide_normalised(x) == *action),
+                    )
+                })
+            })
+            .collect()
+    };
+    let work: usize = normalised.iter().map(Vec::len).sum::<usize>() * models.len();
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if work < PARALLEL_FROM || threads < 2 || normalised.len() < 2 {
+        return normalised.iter().map(row).collect();
+    }
+    let band = normalised.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        let bands: Vec<_> = normalised
+            .chunks(band)
+            .map(|rows| scope.spawn(move || rows.iter().map(row).collect::<Vec<_>>()))
+            .collect();
+        bands
+            .into_iter()
+            // A band's panic is a bug in a model's decision; it is the caller's panic too.
+            .flat_map(|b| b.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    })
 }
 
 /// Mean of the non-null diagonal (customized) and off-diagonal (non-customized) cells.
@@ -140,5 +178,55 @@ mod tests {
         let (customized, non_customized) = customized_means(&m);
         assert_eq!(customized, Some(0.75));
         assert_eq!(non_customized, Some(0.25));
+    }
+
+    #[test]
+    fn a_large_matrix_on_every_core_is_the_cell_by_cell_one() {
+        use crate::learn::network::Policy;
+        // 60 users × 60 models × 48 demonstrations: above the parallel threshold.
+        let models: Vec<Model> = (0..60)
+            .map(|k| {
+                let values: Vec<f64> = (0..Policy::PARAMS)
+                    .map(|p| (((k * 31 + p * 17) % 13) as f64 - 6.0) / 3.0)
+                    .collect();
+                Model::Paper(Policy::from_slice(&values).unwrap())
+            })
+            .collect();
+        let tests: Vec<Vec<Demonstration>> = (0..60)
+            .map(|u| {
+                (0..48)
+                    .map(|d| {
+                        let action = if (u + d) % 3 == 0 {
+                            Action::LaneChange
+                        } else {
+                            Action::LaneKeep
+                        };
+                        Demonstration {
+                            context: Context::new([
+                                40.0 + ((u * 7 + d) % 40) as f64,
+                                10.0 + (d % 50) as f64,
+                                60.0 + (u % 40) as f64,
+                            ])
+                            .unwrap(),
+                            action,
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let sets: Vec<&[Demonstration]> = tests.iter().map(Vec::as_slice).collect();
+        let mut refs: Vec<Option<&Model>> = models.iter().map(Some).collect();
+        refs[5] = None;
+        assert!(sets.len() * 48 * refs.len() >= PARALLEL_FROM);
+        let m = cross_matrix(&sets, &refs);
+        for (i, set) in sets.iter().enumerate() {
+            for (j, model) in refs.iter().enumerate() {
+                assert_eq!(
+                    m[i][j],
+                    model.and_then(|p| test_accuracy(p, set)),
+                    "{i}, {j}"
+                );
+            }
+        }
     }
 }

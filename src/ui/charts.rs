@@ -5,7 +5,10 @@
 //! crate: the charts are rectangles, circles and polylines, while `plotters`' SVG backend
 //! needs font files to lay out its text and gives no mark a `<title>` of its own.
 
-use maud::{Markup, html};
+use std::collections::HashMap;
+use std::fmt::Write;
+
+use maud::{Markup, Render, html};
 
 /// Outer size of a chart, in SVG units (scaled down to the page's width).
 const WIDTH: f64 = 640.0;
@@ -16,16 +19,38 @@ const RIGHT: f64 = 12.0;
 const TOP: f64 = 12.0;
 const BOTTOM: f64 = 40.0;
 
-/// A number for an SVG attribute.
-fn n(x: f64) -> String {
-    format!("{x:.1}")
+/// A number for an SVG attribute, to a tenth, written straight into the page: a heat map
+/// of 200 users writes 160 000 of them.
+#[derive(Debug, Clone, Copy)]
+struct N(f64);
+
+impl Render for N {
+    fn render_to(&self, buffer: &mut String) {
+        let _ = write!(buffer, "{:.1}", self.0);
+    }
+}
+
+/// A colour of [`shade`], grey for no value, written straight into the page.
+#[derive(Debug, Clone, Copy)]
+struct Shade(Option<f64>);
+
+impl Render for Shade {
+    fn render_to(&self, buffer: &mut String) {
+        match self.0 {
+            Some(value) => {
+                let [r, g, b] = rgb(value);
+                let _ = write!(buffer, "#{r:02x}{g:02x}{b:02x}");
+            }
+            None => buffer.push_str("#d5dbe1"),
+        }
+    }
 }
 
 /// The root of a chart: its id, its accessible name, and its contents.
 fn frame(id: &str, caption: &str, width: f64, height: f64, body: Markup) -> Markup {
     html! {
         svg id=(id) class="chart" role="img" aria-label=(caption)
-            viewBox={ "0 0 " (n(width)) " " (n(height)) } width=(n(width)) height=(n(height))
+            viewBox={ "0 0 " (N(width)) " " (N(height)) } width=(N(width)) height=(N(height))
             xmlns="http://www.w3.org/2000/svg" {
             title { (caption) }
             (body)
@@ -73,33 +98,33 @@ pub fn bars(id: &str, caption: &str, bars: &[Bar], axis: Axis, marker: Option<&M
     let every = bars.len().div_ceil(12).max(1);
     html! {
         (frame(id, caption, WIDTH, HEIGHT, html! {
-            line x1=(n(LEFT)) y1=(n(TOP + plot_h)) x2=(n(LEFT + plot_w)) y2=(n(TOP + plot_h)) stroke="#8a96a3" {}
-            text x=(n(LEFT - 6.0)) y=(n(TOP + 4.0)) text-anchor="end" { (fmt_count(top)) }
-            text x=(n(LEFT - 6.0)) y=(n(TOP + plot_h)) text-anchor="end" { "0" }
+            line x1=(N(LEFT)) y1=(N(TOP + plot_h)) x2=(N(LEFT + plot_w)) y2=(N(TOP + plot_h)) stroke="#8a96a3" {}
+            text x=(N(LEFT - 6.0)) y=(N(TOP + 4.0)) text-anchor="end" { (fmt_count(top)) }
+            text x=(N(LEFT - 6.0)) y=(N(TOP + plot_h)) text-anchor="end" { "0" }
             @for (i, bar) in bars.iter().enumerate() {
                 @let h = plot_h * (bar.value.max(0.0) / top);
                 @let x = LEFT + slot * i as f64 + gap / 2.0;
-                rect class="mark" x=(n(x)) y=(n(TOP + plot_h - h)) width=(n(slot - gap)) height=(n(h))
+                rect class="mark" x=(N(x)) y=(N(TOP + plot_h - h)) width=(N(slot - gap)) height=(N(h))
                     fill="#3d7fc4" data-value=(bar.value) {
                     title { (bar.title) }
                 }
                 @if axis == Axis::Categories && i % every == 0 && !bar.label.is_empty() {
-                    text x=(n(x + (slot - gap) / 2.0)) y=(n(TOP + plot_h + 14.0)) text-anchor="middle" { (bar.label) }
+                    text x=(N(x + (slot - gap) / 2.0)) y=(N(TOP + plot_h + 14.0)) text-anchor="middle" { (bar.label) }
                 }
             }
             @if axis == Axis::Unit {
                 @for k in 0..=10 {
                     @let x = LEFT + plot_w * f64::from(k) / 10.0;
-                    line x1=(n(x)) y1=(n(TOP + plot_h)) x2=(n(x)) y2=(n(TOP + plot_h + 4.0)) stroke="#8a96a3" {}
-                    text x=(n(x)) y=(n(TOP + plot_h + 16.0)) text-anchor="middle" { (format!("{:.1}", f64::from(k) / 10.0)) }
+                    line x1=(N(x)) y1=(N(TOP + plot_h)) x2=(N(x)) y2=(N(TOP + plot_h + 4.0)) stroke="#8a96a3" {}
+                    text x=(N(x)) y=(N(TOP + plot_h + 16.0)) text-anchor="middle" { (format!("{:.1}", f64::from(k) / 10.0)) }
                 }
             }
             @if let Some(m) = marker {
                 @let x = LEFT + plot_w * m.at.clamp(0.0, 1.0);
-                line x1=(n(x)) y1=(n(TOP)) x2=(n(x)) y2=(n(TOP + plot_h)) stroke="#c0392b" stroke-width="2" stroke-dasharray="5 3" {
+                line x1=(N(x)) y1=(N(TOP)) x2=(N(x)) y2=(N(TOP + plot_h)) stroke="#c0392b" stroke-width="2" stroke-dasharray="5 3" {
                     title { (m.label) }
                 }
-                text x=(n(x + 4.0)) y=(n(TOP + 10.0)) fill="#c0392b" { (m.label) }
+                text x=(N(x + 4.0)) y=(N(TOP + 10.0)) fill="#c0392b" { (m.label) }
             }
         }))
     }
@@ -120,6 +145,11 @@ pub const SCALE_FLOOR: f64 = 0.5;
 
 /// The colour of an accuracy: from pale yellow ([`SCALE_FLOOR`] and below) to dark blue (1).
 pub fn shade(value: f64) -> String {
+    let [r, g, b] = rgb(value);
+    format!("#{r:02x}{g:02x}{b:02x}")
+}
+
+fn rgb(value: f64) -> [u8; 3] {
     // Three stops, so that the middle of the scale is a colour rather than a grey.
     const STOPS: [[f64; 3]; 3] = [
         [255.0, 247.0, 188.0],
@@ -133,7 +163,7 @@ pub fn shade(value: f64) -> String {
         (STOPS[1], STOPS[2], t - 1.0)
     };
     let mix = |k: usize| (from[k] + (to[k] - from[k]) * t).round() as u8;
-    format!("#{:02x}{:02x}{:02x}", mix(0), mix(1), mix(2))
+    [mix(0), mix(1), mix(2)]
 }
 
 /// Whether text on [`shade`]'s colour of `value` reads better white.
@@ -141,9 +171,14 @@ fn dark(value: f64) -> bool {
     value > SCALE_FLOOR + 0.6 * (1.0 - SCALE_FLOOR)
 }
 
-/// A heat map of `cells[i][j]` (in [0, 1]; `None` is drawn grey), with `rows` down the side
-/// and `columns` along the top; each cell says on hover which row and column it is and its
-/// value. Names are written beside the cells while there are few enough to read.
+/// A heat map of `cells[i][j]` (accuracies; `None` is drawn grey), with `rows` down the
+/// side and `columns` along the top; each cell's hover text is `describe(i, j)`, a colon and
+/// its value to three decimals. Names are written beside the cells while there are few enough
+/// to read, values inside them while they fit.
+///
+/// A matrix of 200 users is 40 000 cells, so what repeats is formatted once: the cells'
+/// positions per row and column, and each distinct value's colour and text (accuracies are
+/// fractions of a test set, so there are few).
 pub fn heat_map(
     id: &str,
     caption: &str,
@@ -154,45 +189,60 @@ pub fn heat_map(
 ) -> Markup {
     let cell = (480.0 / columns.len().max(rows.len()).max(1) as f64).clamp(2.0, 44.0);
     let labelled = cell >= 10.0;
-    // Values are written in the cells while they fit.
     let written = cell >= 36.0;
     let margin = if labelled { 90.0 } else { 8.0 };
     let (width, height) = (
         margin + cell * columns.len() as f64 + 70.0,
         margin + cell * rows.len() as f64 + 8.0,
     );
+    let at = |k: usize| N(margin + cell * k as f64).render();
+    let xs: Vec<Markup> = (0..columns.len()).map(at).collect();
+    let ys: Vec<Markup> = (0..rows.len()).map(at).collect();
+    let size = N(cell).render();
+    let mut looks: HashMap<u64, (Markup, String)> = HashMap::new();
+    for value in cells.iter().flatten().flatten() {
+        looks
+            .entry(value.to_bits())
+            .or_insert_with(|| (Shade(Some(*value)).render(), format!("{value:.3}")));
+    }
+    let grey = Shade(None).render();
+    let look = |value: &Option<f64>| match value {
+        Some(v) => looks
+            .get(&v.to_bits())
+            .map_or((&grey, "–"), |(fill, text)| (fill, text.as_str())),
+        None => (&grey, "–"),
+    };
     html! {
         (frame(id, caption, width, height, html! {
             @if labelled {
                 @for (j, c) in columns.iter().enumerate() {
-                    text x=(n(margin + cell * j as f64 + cell / 2.0)) y=(n(margin - 6.0))
-                        transform={ "rotate(-45 " (n(margin + cell * j as f64 + cell / 2.0)) " " (n(margin - 6.0)) ")" } { (c) }
+                    text x=(N(margin + cell * j as f64 + cell / 2.0)) y=(N(margin - 6.0))
+                        transform={ "rotate(-45 " (N(margin + cell * j as f64 + cell / 2.0)) " " (N(margin - 6.0)) ")" } { (c) }
                 }
                 @for (i, r) in rows.iter().enumerate() {
-                    text x=(n(margin - 6.0)) y=(n(margin + cell * i as f64 + cell * 0.7)) text-anchor="end" { (r) }
+                    text x=(N(margin - 6.0)) y=(N(margin + cell * i as f64 + cell * 0.7)) text-anchor="end" { (r) }
                 }
             }
             @for (i, row) in cells.iter().enumerate() {
                 @for (j, value) in row.iter().enumerate() {
-                    rect class="mark" x=(n(margin + cell * j as f64)) y=(n(margin + cell * i as f64))
-                        width=(n(cell)) height=(n(cell))
-                        fill=(value.map_or_else(|| "#d5dbe1".to_string(), shade)) {
-                        title { (describe(i, j)) }
+                    @let (fill, text) = look(value);
+                    rect class="mark" x=(xs[j]) y=(ys[i]) width=(size) height=(size) fill=(fill) {
+                        title { (describe(i, j)) ": " (text) }
                     }
                     @if let (true, Some(v)) = (written, value) {
-                        text x=(n(margin + cell * (j as f64 + 0.5))) y=(n(margin + cell * (i as f64 + 0.6)))
-                            text-anchor="middle" fill=(if dark(*v) { "#fff" } else { "#1d2733" }) { (format!("{v:.2}")) }
+                        text x=(N(margin + cell * (j as f64 + 0.5))) y=(N(margin + cell * (i as f64 + 0.6)))
+                            text-anchor="middle" fill=(if dark(*v) { "#fff" } else { "#1d2733" }) { (format_args!("{v:.2}")) }
                     }
                 }
             }
-            // The legend: the scale from 0 to 1.
+            // The legend: the scale from chance to 1.
             @let x = margin + cell * columns.len() as f64 + 16.0;
             @for k in 0..10 {
-                rect x=(n(x)) y=(n(margin + 12.0 * (9 - k) as f64)) width="14" height="12"
-                    fill=(shade(SCALE_FLOOR + (1.0 - SCALE_FLOOR) * f64::from(k) / 9.0)) {}
+                rect x=(N(x)) y=(N(margin + 12.0 * (9 - k) as f64)) width="14" height="12"
+                    fill=(Shade(Some(SCALE_FLOOR + (1.0 - SCALE_FLOOR) * f64::from(k) / 9.0))) {}
             }
-            text x=(n(x + 18.0)) y=(n(margin + 10.0)) { "1" }
-            text x=(n(x + 18.0)) y=(n(margin + 118.0)) { "≤ " (SCALE_FLOOR) }
+            text x=(N(x + 18.0)) y=(N(margin + 10.0)) { "1" }
+            text x=(N(x + 18.0)) y=(N(margin + 118.0)) { "≤ " (SCALE_FLOOR) }
         }))
     }
 }
@@ -236,31 +286,31 @@ pub fn lines(
     let y_of = |y: f64| TOP + plot_h * (1.0 - y.clamp(0.0, 1.0));
     html! {
         (frame(id, caption, WIDTH, HEIGHT, html! {
-            line x1=(n(LEFT)) y1=(n(TOP + plot_h)) x2=(n(LEFT + plot_w)) y2=(n(TOP + plot_h)) stroke="#8a96a3" {}
+            line x1=(N(LEFT)) y1=(N(TOP + plot_h)) x2=(N(LEFT + plot_w)) y2=(N(TOP + plot_h)) stroke="#8a96a3" {}
             @for tick in [0.0, 0.5, 1.0] {
-                line x1=(n(LEFT)) y1=(n(y_of(tick))) x2=(n(LEFT + plot_w)) y2=(n(y_of(tick))) stroke="#e3e8ee" {}
-                text x=(n(LEFT - 6.0)) y=(n(y_of(tick) + 4.0)) text-anchor="end" { (format!("{tick:.1}")) }
+                line x1=(N(LEFT)) y1=(N(y_of(tick))) x2=(N(LEFT + plot_w)) y2=(N(y_of(tick))) stroke="#e3e8ee" {}
+                text x=(N(LEFT - 6.0)) y=(N(y_of(tick) + 4.0)) text-anchor="end" { (format!("{tick:.1}")) }
             }
             @for (x, label) in x_ticks {
-                text x=(n(x_of(*x))) y=(n(TOP + plot_h + 14.0)) text-anchor="middle" { (label) }
+                text x=(N(x_of(*x))) y=(N(TOP + plot_h + 14.0)) text-anchor="middle" { (label) }
             }
             @if let Some(m) = marker {
-                line x1=(n(LEFT)) y1=(n(y_of(m.at))) x2=(n(LEFT + plot_w)) y2=(n(y_of(m.at)))
+                line x1=(N(LEFT)) y1=(N(y_of(m.at))) x2=(N(LEFT + plot_w)) y2=(N(y_of(m.at)))
                     stroke="#c0392b" stroke-dasharray="5 3" {
                     title { (m.label) }
                 }
             }
             @for (k, s) in series.iter().enumerate() {
-                @let path: Vec<String> = s.points.iter().map(|p| format!("{},{}", n(x_of(p.x)), n(y_of(p.y)))).collect();
+                @let path: Vec<String> = s.points.iter().map(|p| format!("{:.1},{:.1}", x_of(p.x), y_of(p.y))).collect();
                 polyline points=(path.join(" ")) fill="none" stroke=(s.colour) stroke-width="1.5" {}
                 @for p in &s.points {
-                    circle class="mark" cx=(n(x_of(p.x))) cy=(n(y_of(p.y))) r="3.5" fill=(s.colour) {
+                    circle class="mark" cx=(N(x_of(p.x))) cy=(N(y_of(p.y))) r="3.5" fill=(s.colour) {
                         title { (p.title) }
                     }
                 }
                 @let ly = TOP + 14.0 + 18.0 * k as f64;
-                rect x=(n(LEFT + plot_w + 16.0)) y=(n(ly - 9.0)) width="12" height="12" fill=(s.colour) {}
-                text x=(n(LEFT + plot_w + 32.0)) y=(n(ly + 1.0)) { (s.name) }
+                rect x=(N(LEFT + plot_w + 16.0)) y=(N(ly - 9.0)) width="12" height="12" fill=(s.colour) {}
+                text x=(N(LEFT + plot_w + 32.0)) y=(N(ly + 1.0)) { (s.name) }
             }
         }))
     }
@@ -303,7 +353,8 @@ mod tests {
         })
         .into_string();
         assert_eq!(marks(&svg), 4);
-        assert!(svg.contains("a&lt;b on c") && !svg.contains("a<b"));
+        assert!(svg.contains("<title>a&lt;b on c: –</title>") && !svg.contains("a<b"));
+        assert!(svg.contains("<title>c on a&lt;b: 0.100</title>"));
         assert_eq!(shade(0.0), "#fff7bc");
         assert_eq!(shade(SCALE_FLOOR), "#fff7bc");
         assert_eq!(shade(1.0), "#08306b");

@@ -201,7 +201,7 @@ svg text { font-size: 11px; }
 svg text:not([fill]) { fill: #3b4754; }
 table { border-collapse: collapse; font-size: .85rem; background: #fff; }
 th, td { padding: .2rem .6rem; border-bottom: 1px solid #e3e8ee; text-align: left; }
-td.n, th.n { text-align: right; font-variant-numeric: tabular-nums; }
+td.n, th.n, table.matrix td { text-align: right; font-variant-numeric: tabular-nums; }
 .scroll { max-height: 28rem; overflow: auto; }
 dl.figures { display: grid; grid-template-columns: max-content auto; gap: .2rem 1rem; background: #fff; padding: 1rem; border-radius: 6px; }
 dl.figures dt { color: #5b6775; }

@@ -7,7 +7,7 @@ use axum::http::StatusCode;
 use axum::response::Response;
 use maud::{Markup, html};
 
-use super::{figure, ratio};
+use super::{RatioTexts, figure, ratio};
 use crate::http::error::ApiError;
 use crate::http::evaluation::{Evaluation, MAX_USERS, evaluate};
 use crate::http::extract::QueryParams;
@@ -43,7 +43,7 @@ pub async fn show(
         }
         p.note {
             "Row i, column j: user j's published personal model on user i's demonstrations, as in "
-            "the paper's TABLE III. At most " (MAX_USERS) " users; by default the first "
+            "the paper's TABLE III; hovering a cell reads \"j's model on i\". At most " (MAX_USERS) " users; by default the first "
             (MAX_USERS) " with demonstrations."
         }
         (result)
@@ -60,20 +60,15 @@ fn matrix(e: &Evaluation) -> Markup {
     let mut cells = e.matrix.clone();
     cells.push(e.population.clone());
     let n = e.users.len();
+    // Short, since a matrix of 200 users has 40 000: whose model, on whose demonstrations.
     let describe = |i: usize, j: usize| {
-        let value = ratio(cells[i].get(j).copied().flatten());
         if i == n {
-            format!(
-                "the population model on {}'s demonstrations: {value}",
-                e.users[j]
-            )
+            format!("population model on {}", e.users[j])
         } else {
-            format!(
-                "{}'s model on {}'s demonstrations: {value}",
-                e.users[j], e.users[i]
-            )
+            format!("{}'s model on {}", e.users[j], e.users[i])
         }
     };
+    let texts = RatioTexts::of(&e.matrix);
     html! {
         dl.figures {
             (figure("users", "Users", &n.to_string()))
@@ -87,7 +82,7 @@ fn matrix(e: &Evaluation) -> Markup {
                 (heat_map("chart-matrix", "Accuracy of each user's model on each user's demonstrations",
                     &rows, &e.users, &cells, describe))
                 div.scroll {
-                    table {
+                    table.matrix {
                         thead {
                             tr {
                                 th { "demonstrations of ↓ / model of →" }
@@ -98,7 +93,7 @@ fn matrix(e: &Evaluation) -> Markup {
                             @for (i, row) in e.matrix.iter().enumerate() {
                                 tr {
                                     th { (e.users[i]) }
-                                    @for value in row { td.n { (ratio(*value)) } }
+                                    @for value in row { td { (texts.get(*value)) } }
                                 }
                             }
                         }

@@ -6,6 +6,8 @@ pub mod login;
 pub mod user;
 pub mod users;
 
+use std::collections::HashMap;
+
 use maud::{Markup, html};
 
 use crate::domain::timestamp::Timestamp;
@@ -21,6 +23,28 @@ pub fn figure(key: &str, label: &str, value: &str) -> Markup {
 /// A fraction to three decimals, as the API's numbers read; a dash when there is none.
 pub fn ratio(value: Option<f64>) -> String {
     value.map_or_else(|| "–".to_string(), |v| format!("{v:.3}"))
+}
+
+/// The [`ratio`] of every value of a matrix, each distinct value formatted once: a matrix of
+/// 200 users holds 40 000 accuracies but few distinct ones (fractions of a test set).
+pub struct RatioTexts(HashMap<u64, String>);
+
+impl RatioTexts {
+    /// The texts of `cells`' values.
+    pub fn of(cells: &[Vec<Option<f64>>]) -> Self {
+        let mut texts = HashMap::new();
+        for v in cells.iter().flatten().flatten() {
+            texts.entry(v.to_bits()).or_insert_with(|| ratio(Some(*v)));
+        }
+        Self(texts)
+    }
+
+    /// The text of `value`.
+    pub fn get(&self, value: Option<f64>) -> &str {
+        value
+            .and_then(|v| self.0.get(&v.to_bits()))
+            .map_or("–", String::as_str)
+    }
 }
 
 /// A fraction as a percentage.

@@ -1,6 +1,7 @@
 //! The pages in a real Chromium, driven through WebDriver: sign in, open each page for a
 //! seeded fleet, check that each chart rendered with its marks, and take screenshots.
-//! Skipped, saying so, where `chromedriver` is not installed (`.ci/run` installs it);
+//! Skipped, saying so, where `chromedriver` is not installed (`.ci/run` installs it, and
+//! sets `TACTICIAN_REQUIRE_BROWSER` so that the test fails instead);
 //! `UPDATE_SCREENSHOTS=1` writes the screenshots to `docs/screenshots/`.
 
 use std::net::TcpListener;
@@ -103,6 +104,11 @@ async fn chromium_signs_in_and_draws_every_chart_with_its_marks() {
     let driver = find("TACTICIAN_CHROMEDRIVER", &["/usr/bin/chromedriver"]);
     let chromium = find("TACTICIAN_CHROMIUM", &["/usr/bin/chromium"]);
     let (Some(driver), Some(chromium)) = (driver, chromium) else {
+        // CI installs them and sets this, so that a failed install fails the run.
+        assert!(
+            std::env::var_os("TACTICIAN_REQUIRE_BROWSER").is_none(),
+            "TACTICIAN_REQUIRE_BROWSER is set but chromium or chromedriver is missing"
+        );
         eprintln!(
             "chromium_signs_in_and_draws_every_chart_with_its_marks: skipped (no chromium and \
              chromedriver: install Debian's chromium and chromium-driver, as .ci/run does)"

@@ -142,15 +142,10 @@ async fn every_page_shows_the_apis_figures_for_a_seeded_fleet() {
         page.figure("customized-mean"),
         ratio(&chosen["customized_mean"])
     );
-    assert!(
-        page.body.contains(&format!(
-            "s1&#39;s model on s2&#39;s demonstrations: {}",
-            ratio(&chosen["matrix"][0][1])
-        )) || page.body.contains(&format!(
-            "s1's model on s2's demonstrations: {}",
-            ratio(&chosen["matrix"][0][1])
-        ))
-    );
+    assert!(page.body.contains(&format!(
+        "<title>s1's model on s2: {}</title>",
+        ratio(&chosen["matrix"][0][1])
+    )));
 
     // The users list, as the API lists them.
     let page = browser.get(&app, "/ui/users?prefix=s").await;
