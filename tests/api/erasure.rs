@@ -4,6 +4,8 @@ use std::time::Duration;
 
 use reqwest::StatusCode;
 use serde_json::json;
+use tactician::learn::learner::LearnerName;
+use tactician::learn::selection::SelectionMethod;
 use tactician::sim::subjects::PANEL;
 
 use crate::helpers::{ctx, eventually, session, spawn_app, spawn_app_with};
@@ -42,10 +44,15 @@ async fn erasure_removes_everything_and_is_idempotent() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_training_that_runs_during_erasure_cannot_bring_the_user_back() {
-    // A stop rule that never holds makes the training run to a long step cap.
+    // A stop rule that never holds makes the training run to a long step cap: one run of
+    // the paper's learner (no selection, no ensemble), seconds long, so that the erasure
+    // lands while it runs and the test does not wait for five folds and eight members.
     let app = spawn_app_with(|a| {
-        a.step_cap = 300_000;
+        a.step_cap = 30_000;
         a.stop_sd = 0.0;
+        a.learners = tactician::config::LearnerList(vec![LearnerName::Paper]);
+        a.model_selection = SelectionMethod::Split;
+        a.decisions.exploration = "uniform".to_string();
     })
     .await;
     app.post_session("victim", &session(&PANEL[0], 2)).await;

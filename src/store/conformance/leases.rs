@@ -110,6 +110,22 @@ async fn a_record_under_a_lost_lease_writes_nothing(s: Subject) {
     );
 }
 
+/// A run whose user was erased while it trained is `Gone`, though the erasure took its lease
+/// with the user: the worker then counts the user gone, rather than waiting for the lease to
+/// run out as if another worker had the user.
+async fn a_leased_run_overtaken_by_an_erasure_is_gone(s: Subject) {
+    s.store.append_feedback(event("u", "e1", 10)).await.unwrap();
+    let job = job_for(&*s.store, "u").await;
+    let RetrainClaim::Claimed(lease) = s.store.claim_retrain(&job, "a", LONG).await.unwrap() else {
+        panic!("free at first")
+    };
+    assert!(s.store.erase_user(&user("u")).await.unwrap());
+    let mut run = gate_run(job, Verdict::Passed, Some(0.5));
+    run.lease = Some(lease);
+    assert_eq!(s.store.record_gate(run).await.unwrap(), GateRecorded::Gone);
+    assert_eq!(s.store.active_policy(&user("u")).await.unwrap(), None);
+}
+
 fn population(at: i64) -> PopulationRecord {
     PopulationRecord {
         contributors: vec![user("a"), user("b")],
@@ -163,5 +179,6 @@ async fn the_population_lease_has_one_holder_and_fences_its_record(s: Subject) {
 conformance!(
     a_retrain_lease_has_one_holder_until_it_is_released_or_runs_out,
     a_record_under_a_lost_lease_writes_nothing,
+    a_leased_run_overtaken_by_an_erasure_is_gone,
     the_population_lease_has_one_holder_and_fences_its_record,
 );

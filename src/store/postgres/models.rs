@@ -41,11 +41,6 @@ impl WriteJob for RecordGate {
     async fn apply(&self, conn: &mut PgConnection) -> Result<Applied<GateRecorded>, StoreError> {
         let r = &self.0;
         let user = r.job.user_id.as_str();
-        if let Some(lease) = &r.lease
-            && !super::leases::holds_retrain(conn, user, lease).await?
-        {
-            return Ok((GateRecorded::LeaseLost, Vec::new()));
-        }
         // The user's row is locked until the commit: a concurrent run for the same user waits
         // here and then reads this run's latest version, and an erasure's DELETE waits for
         // the commit (or, committed first, leaves no row: Gone). NO KEY UPDATE, not UPDATE,
@@ -63,6 +58,14 @@ impl WriteJob for RecordGate {
         let Some(state) = state else {
             return Ok((GateRecorded::Gone, Vec::new()));
         };
+        // After the user's row: an erasure deletes the lease with the user, so a run it
+        // overtook is Gone, not LeaseLost; and the row locks are taken in the erasure's order
+        // (user, then lease), so the two cannot deadlock.
+        if let Some(lease) = &r.lease
+            && !super::leases::holds_retrain(conn, user, lease).await?
+        {
+            return Ok((GateRecorded::LeaseLost, Vec::new()));
+        }
         let latest: i64 = state.try_get("latest")?;
         let passed = r.verdict == Verdict::Passed;
         let mut changes = Vec::new();

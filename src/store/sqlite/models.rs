@@ -38,11 +38,6 @@ impl WriteJob for RecordGate {
     ) -> Result<Applied<GateRecorded>, StoreError> {
         let r = &self.0;
         let user = r.job.user_id.as_str();
-        if let Some(lease) = &r.lease
-            && !super::leases::holds_retrain(conn, user, lease).await?
-        {
-            return Ok((GateRecorded::LeaseLost, Vec::new()));
-        }
         let state = sqlx::query(
             "SELECT COALESCE(s.latest_version, 0) FROM users u LEFT JOIN user_state s USING (user_id)
              WHERE u.user_id = ? AND u.incarnation = ?",
@@ -54,6 +49,14 @@ impl WriteJob for RecordGate {
         let Some(state) = state else {
             return Ok((GateRecorded::Gone, Vec::new()));
         };
+        // After the user: an erasure deletes the lease with the user, so a run it overtook
+        // is Gone, not LeaseLost.
+        if let Some(lease) = &r.lease
+            && !super::leases::holds_retrain(conn, user, lease).await?
+        {
+            return Ok((GateRecorded::LeaseLost, Vec::new()));
+        }
+
         let latest: i64 = state.try_get(0)?;
         let passed = r.verdict == Verdict::Passed;
         let mut changes = Vec::new();
