@@ -166,6 +166,13 @@ async fn page(answer: reqwest::Response) -> Page {
 /// to anything (gated), and one with too few events (collecting).
 pub const FLEET: [&str; 5] = ["s1", "s2", "s3", "s4", "newcomer"];
 
+/// Settings for a seeded fleet: each user retrained once, after all its events are in,
+/// rather than every half second while they arrive (five folds and eight members a time).
+pub fn fleet_settings(args: &mut tactician::config::ServeArgs) {
+    args.retrain_debounce_ms = 1_500;
+    args.retrain_max_delay_ms = 10_000;
+}
+
 /// Posts the seeded fleet and waits until every user has been through the gate.
 pub async fn seed_fleet(app: &TestApp) {
     for (i, name) in FLEET[..4].iter().enumerate() {

@@ -12,7 +12,7 @@ use std::time::Duration;
 use fantoccini::{Client, ClientBuilder, Locator};
 use serde_json::json;
 
-use super::seed_fleet;
+use super::{fleet_settings, seed_fleet};
 use crate::helpers::{create_token, eventually, spawn_app_with};
 
 /// The pages, the charts each must draw (any other chart on the page is checked too), and
@@ -116,7 +116,11 @@ async fn chromium_signs_in_and_draws_every_chart_with_its_marks() {
         return;
     };
     // Plain HTTP on loopback: the cookie without Secure.
-    let app = spawn_app_with(|args| args.dashboard.ui_insecure_cookie = true).await;
+    let app = spawn_app_with(|args| {
+        fleet_settings(args);
+        args.dashboard.ui_insecure_cookie = true;
+    })
+    .await;
     seed_fleet(&app).await;
     let (_, admin) = create_token(&app, None, json!({"role": "admin", "name": "browser"})).await;
 

@@ -4,8 +4,8 @@
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use super::{Browser, FLEET, cells, figure, rows, seed_fleet};
-use crate::helpers::{TestApp, spawn_app};
+use super::{Browser, FLEET, cells, figure, fleet_settings, rows, seed_fleet};
+use crate::helpers::{TestApp, spawn_app, spawn_app_with};
 
 /// The API's number as the pages write it: three decimals, a dash for null.
 fn ratio(v: &Value) -> String {
@@ -25,7 +25,7 @@ async fn api_users(app: &TestApp, query: &str) -> Vec<Value> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_page_shows_the_apis_figures_for_a_seeded_fleet() {
-    let app = spawn_app().await;
+    let app = spawn_app_with(fleet_settings).await;
     seed_fleet(&app).await;
     let decisions = 7;
     for _ in 0..decisions {
