@@ -8,11 +8,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
 examples=${1:-100}
-venv="$root/target/schemathesis-venv"
+# Outside the checkout, so that a fresh clone on the same machine reuses it (one venv per
+# pinned version); a machine without it makes it once.
+venv="${XDG_CACHE_HOME:-$HOME/.cache}/tactician/schemathesis-4.32.5"
 # A venv whose scripts no longer run (its target dir copied or moved, the system Python
 # replaced) is made again: its scripts name the interpreter by absolute path.
 if ! "$venv/bin/schemathesis" --version > /dev/null 2>&1; then
     rm -rf "$venv"
+    mkdir -p "$(dirname "$venv")"
     python3 -m venv "$venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check schemathesis==4.32.5
 fi

@@ -1,7 +1,9 @@
 //! Prometheus metrics: requests and latencies by method, route and status (shed requests
 //! included; unknown routes and methods are not counted), decisions by policy source,
 //! strategy, exploration and constraint with the sum of their propensities, retrains by
-//! verdict, trainings running, write batch sizes, and the retrain queue (read at scrape).
+//! verdict, trainings running, write batch sizes, feedback stored, and the retrain queue
+//! (read at scrape). [`activity`] keeps the last hour of decisions and feedback per minute for
+//! the dashboard.
 
 pub mod activity;
 mod sharded;

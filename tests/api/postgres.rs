@@ -179,11 +179,17 @@ pub struct Replica {
     client: reqwest::Client,
 }
 
-/// Settings that make retrains come quickly: the population model at once, leases short.
-pub const FAST: [(&str, &str); 3] = [
+/// Settings that make retrains come quickly: the population model at once, and one fit of
+/// the paper's learner a retrain (no folds, no ensemble). These processes test sharing and
+/// leases, not learning; and their training threads, which yield to every other thread,
+/// get little of the machine while the other tests run beside them.
+pub const FAST: [(&str, &str); 6] = [
     ("TACTICIAN_RETRAIN_DEBOUNCE_MS", "50"),
     ("TACTICIAN_RETRAIN_MAX_DELAY_MS", "500"),
     ("TACTICIAN_POPULATION_INTERVAL_SECS", "0"),
+    ("TACTICIAN_LEARNERS", "paper"),
+    ("TACTICIAN_MODEL_SELECTION", "split"),
+    ("TACTICIAN_EXPLORATION", "uniform"),
 ];
 
 impl Replica {

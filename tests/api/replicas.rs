@@ -236,12 +236,12 @@ async fn a_worker_killed_while_training_is_taken_over_after_its_lease() {
     let trials = trials(12);
     let posted = trials.len();
     post_all(&api, user, &trials).await;
-    // The paper's trainer with its stop rule off runs every fit to the step cap: seconds.
+    // The paper's trainer with its stop rule off runs its one fit to the step cap: seconds.
     let slow = [
         ("TACTICIAN_LEASE_SECS", "2"),
         ("TACTICIAN_LEARNERS", "paper"),
         ("TACTICIAN_STOP_SD", "0"),
-        ("TACTICIAN_STEP_CAP", "8000"),
+        ("TACTICIAN_STEP_CAP", "20000"),
     ];
     let mut workers: Vec<Replica> = (0..2)
         .map(|_| Replica::start(&db, "worker", &slow))

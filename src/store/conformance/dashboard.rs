@@ -6,7 +6,13 @@ use super::{Subject, conformance};
 use crate::domain::ids::EventId;
 use crate::domain::timestamp::Timestamp;
 use crate::learn::Feedback;
+use crate::learn::answer_bias::AnswerCheck;
+use crate::learn::consistency::Consistency;
+use crate::learn::gate::{GateOutcome, GateSettings, check_promotion, evaluate};
 use crate::learn::gate::{GateStep, Verdict};
+use crate::learn::learner::Fitted;
+use crate::learn::off_policy::{Estimate, OffPolicyReport};
+use crate::learn::trainer::{TrainError, TrainingReport};
 use crate::store::fleet::{FleetSummary, bin_of};
 use crate::store::models::{GateRecord, VERDICTS_KEPT};
 use crate::store::users::{UserImport, UserPrefix};
@@ -205,7 +211,115 @@ async fn a_users_recent_feedback_is_newest_first(s: Subject) {
     );
 }
 
+/// The gate's own outcome settled at `step`, with the reasons it writes.
+fn outcome(step: GateStep) -> GateOutcome {
+    let settings = GateSettings::default();
+    let fitted = |validation: f64| {
+        Ok(Fitted {
+            model: model(0.5),
+            report: TrainingReport {
+                validation_accuracy: validation,
+                ..report(0.875)
+            },
+        })
+    };
+    let consistent = Consistency {
+        pairs: 12,
+        consistent_pairs: 12,
+    };
+    let context = event("u", "e", 1).context;
+    let biased: Vec<Feedback> = (0..60)
+        .map(|_| Feedback {
+            context,
+            action: crate::domain::action::Action::LaneChange,
+            reward: crate::domain::action::Reward::Agree,
+            propensity: Some(0.5),
+        })
+        .collect();
+    let answers = |biased_answers: bool| {
+        if biased_answers {
+            AnswerCheck::of(&biased)
+        } else {
+            AnswerCheck::default()
+        }
+    };
+    let run = |events, counts, biased_answers, trained| {
+        evaluate(events, counts, answers(biased_answers), &settings, || {
+            trained
+        })
+    };
+    match step {
+        GateStep::Data => run(5, consistent, false, fitted(0.9)),
+        GateStep::Consistency => run(
+            40,
+            Consistency {
+                pairs: 12,
+                consistent_pairs: 3,
+            },
+            false,
+            fitted(0.9),
+        ),
+        GateStep::Answers => run(60, consistent, true, fitted(0.9)),
+        GateStep::Training => run(40, consistent, false, Err(TrainError::NoCandidate)),
+        GateStep::Validation => run(40, consistent, false, fitted(0.5)),
+        GateStep::Passed => run(40, consistent, false, fitted(0.9)),
+        GateStep::Promotion => {
+            let estimate = |snips: f64| Estimate {
+                events: 60,
+                ips: snips,
+                snips,
+                snips_low: snips - 0.05,
+                snips_high: snips + 0.05,
+            };
+            let mut passed = run(40, consistent, false, fitted(0.9));
+            if let Some(c) = &mut passed.candidate {
+                c.report.off_policy = Some(OffPolicyReport {
+                    chosen: Some(estimate(0.2)),
+                    uniform: None,
+                    active: Some(estimate(0.9)),
+                });
+            }
+            check_promotion(&mut passed, &settings, true);
+            passed
+        }
+    }
+}
+
+/// Migration 0009 fills in the step of every latest verdict recorded before it from the
+/// reasons, as the gate would have recorded it, and the published accuracy from the report.
+async fn the_dashboard_migration_fills_in_the_steps_and_accuracies_of_earlier_runs(s: Subject) {
+    for (k, step) in GateStep::ALL.iter().enumerate() {
+        let name = format!("u{k}");
+        s.store
+            .append_feedback(event(&name, "e1", 10))
+            .await
+            .unwrap();
+        let gate = outcome(*step);
+        assert_eq!(gate.step, *step, "the fixture's outcome");
+        let record = GateRecord {
+            verdict: gate.verdict,
+            step: gate.step,
+            reasons: gate.reasons,
+            candidate: gate.candidate.map(|c| (c.model, c.report)),
+            ..gate_run(job_for(&*s.store, &name).await, gate.verdict, None)
+        };
+        s.store.record_gate(record).await.unwrap();
+    }
+    let recorded = s.store.fleet_summary(20).await.unwrap();
+    assert_eq!(recorded.by_step.len(), GateStep::ALL.len(), "{recorded:?}");
+    s.execute(
+        "DROP TABLE gate_verdicts;
+         ALTER TABLE user_state DROP COLUMN step;
+         ALTER TABLE user_state DROP COLUMN active_accuracy;
+         DELETE FROM _sqlx_migrations WHERE version = 9;",
+    )
+    .await;
+    let migrated = s.reopen().await;
+    assert_eq!(migrated.fleet_summary(20).await.unwrap(), recorded);
+}
+
 conformance!(
+    the_dashboard_migration_fills_in_the_steps_and_accuracies_of_earlier_runs,
     gate_runs_are_kept_per_user_up_to_the_last_hundred,
     the_fleet_is_counted_by_status_step_and_bins,
     users_are_listed_by_id_prefix,
