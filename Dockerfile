@@ -1,5 +1,5 @@
-# Multi-stage build. The build stage runs exactly the README's build command; .ci/run runs
-# this stage's RUN lines in a fresh clone, so the file cannot drift from what works.
+# Multi-stage build. The build stage runs exactly the README's build command, whose code
+# .ci/run lints and type-checks in the release profile (`cargo clippy --release`).
 FROM rust:1-bookworm AS build
 WORKDIR /src
 COPY . .

@@ -8,6 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
 examples=${1:-100}
+# The binary to fuzz: TACTICIAN_BIN (CI's is the tests' build), else the release build.
+bin=${TACTICIAN_BIN:-$root/target/release/tactician}
 # Outside the checkout, so that a fresh clone on the same machine reuses it (one venv per
 # pinned version); a machine without it makes it once.
 venv="${XDG_CACHE_HOME:-$HOME/.cache}/tactician/schemathesis-4.32.5"
@@ -22,7 +24,7 @@ fi
 
 work=$(mktemp -d)
 token="st-admin-$(head -c 16 /dev/urandom | od -An -tx1 | tr -d ' \n')"
-TACTICIAN_ADMIN_TOKEN="$token" "$root/target/release/tactician" serve \
+TACTICIAN_ADMIN_TOKEN="$token" "$bin" serve \
     --listen 127.0.0.1:0 --database-url "sqlite://$work/st.db" --log-format json \
     --max-concurrent-requests 4096 --rate-limit-per-second 0 2> "$work/server.log" &
 server=$!

@@ -1,5 +1,6 @@
 //! Accuracy of a policy on a user's data, and the paper's TABLE III across users.
 
+use super::features::Prepared;
 use super::model::Model;
 use super::{Demonstration, Feedback};
 
@@ -37,8 +38,9 @@ const PARALLEL_FROM: usize = 100_000;
 /// test set i is empty.
 ///
 /// 200 users with 48 demonstrations each are 1.9 million decisions (about 0.1 s on one
-/// core), so each context is normalised once, not once per model, and a large matrix is
-/// computed on every core, a band of rows each. The result is the same on any number.
+/// core), so each context is normalised, and its feature rows computed, once rather than
+/// once per model, and a large matrix is computed on every core, a band of rows each. The
+/// result is the same on any number.
 pub fn cross_matrix(
     test_sets: &[&[Demonstration]],
     models: &[Option<&Model>],
@@ -48,7 +50,7 @@ pub fn cross_matrix(
         .map(|tests| {
             tests
                 .iter()
-                .map(|d| (d.context.normalised(), d.action))
+                .map(|d| (Prepared::new(d.context.normalised()), d.action))
                 .collect()
         })
         .collect();
@@ -60,7 +62,7 @@ pub fn cross_matrix(
                     share(
                         tests
                             .iter()
-                            .map(|(x, action)| p.decide_normalised(x) == *action),
+                            .map(|(x, action)| p.decide_prepared(x) == *action),
                     )
                 })
             })
@@ -182,6 +184,8 @@ mod tests {
 
     #[test]
     fn a_large_matrix_on_every_core_is_the_cell_by_cell_one() {
+        use crate::learn::features::Basis;
+        use crate::learn::model::LogisticModel;
         use crate::learn::network::Policy;
         // 60 users × 60 models × 48 demonstrations: above the parallel threshold.
         let models: Vec<Model> = (0..60)
@@ -189,7 +193,23 @@ mod tests {
                 let values: Vec<f64> = (0..Policy::PARAMS)
                     .map(|p| (((k * 31 + p * 17) % 13) as f64 - 6.0) / 3.0)
                     .collect();
-                Model::Paper(Policy::from_slice(&values).unwrap())
+                match k % 3 {
+                    0 => Model::Paper(Policy::from_slice(&values).unwrap()),
+                    // The logistic learners take the prepared rows' path.
+                    basis => {
+                        let basis = if basis == 1 {
+                            Basis::Additive
+                        } else {
+                            Basis::Grid
+                        };
+                        let weights = (0..basis.len())
+                            .map(|w| (((k * 7 + w * 5) % 11) as f64 - 5.0) / 4.0)
+                            .collect();
+                        Model::Logistic(std::sync::Arc::new(
+                            LogisticModel::new(basis, weights).unwrap(),
+                        ))
+                    }
+                }
             })
             .collect();
         let tests: Vec<Vec<Demonstration>> = (0..60)

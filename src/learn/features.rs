@@ -64,6 +64,35 @@ impl Row {
     }
 }
 
+/// A normalised context with its rows on both bases computed once, for scoring many models
+/// on it (the cross-user evaluation scores every user's model on every demonstration).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prepared {
+    /// The normalised context.
+    pub x: [f64; N_FEATURES],
+    additive: Row,
+    grid: Row,
+}
+
+impl Prepared {
+    /// `x` and its rows.
+    pub fn new(x: [f64; N_FEATURES]) -> Self {
+        Self {
+            additive: Basis::Additive.row(&x),
+            grid: Basis::Grid.row(&x),
+            x,
+        }
+    }
+
+    /// Its row on `basis`: the same as `basis.row(&self.x)`.
+    pub fn row(&self, basis: Basis) -> &Row {
+        match basis {
+            Basis::Additive => &self.additive,
+            Basis::Grid => &self.grid,
+        }
+    }
+}
+
 /// The knot interval `x` falls in (clamped to 0–1) and its position in it, 0–1.
 fn locate(x: f64, knots: usize) -> (usize, f64) {
     let scaled = x.clamp(0.0, 1.0) * (knots - 1) as f64;

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use super::ensemble::{Ensemble, Votes};
-use super::features::Basis;
+use super::features::{Basis, Prepared};
 use super::learner::LearnerName;
 use super::logistic::sigmoid;
 use super::network::{Policy, Scores};
@@ -219,6 +219,22 @@ impl Model {
             }
             Self::Blend(_) => self.evaluate_normalised(x).0,
             Self::Ensemble(e) => e.model.decide_normalised(x),
+        }
+    }
+
+    /// The decision for a prepared context, the same as [`Model::decide_normalised`]: a
+    /// logistic model's is a dot product with the row computed once for every model.
+    pub fn decide_prepared(&self, c: &Prepared) -> Action {
+        match self {
+            Self::Logistic(m) => {
+                if c.row(m.basis).dot(&m.weights) > 0.0 {
+                    Action::LaneChange
+                } else {
+                    Action::LaneKeep
+                }
+            }
+            Self::Ensemble(e) => e.model.decide_prepared(c),
+            Self::Paper(_) | Self::Blend(_) => self.decide_normalised(&c.x),
         }
     }
 
