@@ -5,6 +5,7 @@
 use async_trait::async_trait;
 
 use super::StoreError;
+use super::rows::{self, Columns};
 use crate::learn::gate::{GateStep, Verdict};
 
 /// Aggregates over every user.
@@ -35,7 +36,8 @@ pub fn bin_of(x: f64, bins: u32) -> usize {
     ((x * f64::from(bins.max(1))).floor().max(0.0) as u32).min(top) as usize
 }
 
-/// Collects the rows of the stores' queries into a summary.
+/// Collects the rows of the stores' queries into a summary: both stores' queries name their
+/// columns alike, and their rows are read here through [`Columns`].
 #[derive(Debug)]
 pub(crate) struct Tally(FleetSummary);
 
@@ -49,8 +51,34 @@ impl Tally {
         })
     }
 
+    /// Rows of `status` (0 collecting, 1 gated, 2 active) and `n`.
+    pub(crate) fn statuses(&mut self, rows: &[impl Columns]) -> Result<(), StoreError> {
+        for row in rows {
+            self.status(row.int("status")?, row.int("n")?);
+        }
+        Ok(())
+    }
+
+    /// Rows of `verdict`, `step` and `n`.
+    pub(crate) fn steps(&mut self, rows: &[impl Columns]) -> Result<(), StoreError> {
+        for row in rows {
+            let verdict = rows::verdict(&row.text("verdict")?)?;
+            let step = rows::step(&row.text("step")?)?;
+            self.step(verdict, step, row.int("n")?);
+        }
+        Ok(())
+    }
+
+    /// Rows of `accuracy` (a flag: which histogram), `bin` and `n`.
+    pub(crate) fn bins(&mut self, rows: &[impl Columns]) -> Result<(), StoreError> {
+        for row in rows {
+            self.bin(row.flag("accuracy")?, row.int("bin")?, row.int("n")?);
+        }
+        Ok(())
+    }
+
     /// `n` users of status code 0 (collecting), 1 (gated) or 2 (active).
-    pub(crate) fn status(&mut self, code: i64, n: i64) {
+    fn status(&mut self, code: i64, n: i64) {
         if let Some(slot) = usize::try_from(code)
             .ok()
             .and_then(|c| self.0.by_status.get_mut(c))
@@ -60,12 +88,12 @@ impl Tally {
     }
 
     /// `n` users whose latest run ended with `verdict` at `step`.
-    pub(crate) fn step(&mut self, verdict: Verdict, step: GateStep, n: i64) {
+    fn step(&mut self, verdict: Verdict, step: GateStep, n: i64) {
         self.0.by_step.push((verdict, step, n));
     }
 
     /// `n` users in bin `bin` of the consistency (`accuracy` false) or accuracy histogram.
-    pub(crate) fn bin(&mut self, accuracy: bool, bin: i64, n: i64) {
+    fn bin(&mut self, accuracy: bool, bin: i64, n: i64) {
         let bins = if accuracy {
             &mut self.0.accuracy
         } else {

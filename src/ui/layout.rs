@@ -125,6 +125,21 @@ pub fn error_page(status: StatusCode, detail: &str, viewer: Option<&Viewer>) -> 
     )
 }
 
+/// What a page shows in place of its content for input that breaks a rule (`422`, with each
+/// field's reason); any other failure is the error page.
+pub fn invalid_input(e: ApiError) -> Result<(StatusCode, Markup), PageError> {
+    match e {
+        ApiError::Invalid(errors) => {
+            let detail: Vec<&str> = errors.iter().map(|e| e.detail.as_str()).collect();
+            Ok((
+                StatusCode::UNPROCESSABLE_ENTITY,
+                html! { p.error role="alert" { (detail.join("; ")) } },
+            ))
+        }
+        other => Err(other.into()),
+    }
+}
+
 /// A failed page: the API's error as a page with the same status (and the same generic
 /// detail for server-side failures, which the API's error logs).
 pub struct PageError(pub ApiError);

@@ -1,13 +1,11 @@
 //! The fleet's aggregates in PostgreSQL: four grouped scans, in one snapshot.
 
 use async_trait::async_trait;
-use sqlx::Row;
 
 use super::PostgresStore;
 use crate::store::StoreError;
 use crate::store::error::During;
 use crate::store::fleet::{Fleet, FleetSummary, Tally};
-use crate::store::rows;
 
 #[async_trait]
 impl Fleet for PostgresStore {
@@ -29,9 +27,7 @@ impl Fleet for PostgresStore {
         .fetch_all(&mut *tx)
         .await
         .during(READING)?;
-        for row in &statuses {
-            tally.status(row.try_get("status")?, row.try_get("n")?);
-        }
+        tally.statuses(&statuses)?;
         let steps = sqlx::query(
             "SELECT verdict, step, COUNT(*) AS n FROM user_state
              WHERE verdict IS NOT NULL AND step IS NOT NULL GROUP BY verdict, step",
@@ -39,11 +35,7 @@ impl Fleet for PostgresStore {
         .fetch_all(&mut *tx)
         .await
         .during(READING)?;
-        for row in &steps {
-            let verdict = rows::verdict(&row.try_get::<String, _>("verdict")?)?;
-            let step = rows::step(&row.try_get::<String, _>("step")?)?;
-            tally.step(verdict, step, row.try_get("n")?);
-        }
+        tally.steps(&steps)?;
         // fleet::bin_of in SQL: the same product, floored.
         let histograms = sqlx::query(
             "SELECT FALSE AS accuracy,
@@ -58,13 +50,7 @@ impl Fleet for PostgresStore {
         .fetch_all(&mut *tx)
         .await
         .during(READING)?;
-        for row in &histograms {
-            tally.bin(
-                row.try_get("accuracy")?,
-                row.try_get("bin")?,
-                row.try_get("n")?,
-            );
-        }
+        tally.bins(&histograms)?;
         tx.commit().await.during(READING)?;
         Ok(tally.done())
     }

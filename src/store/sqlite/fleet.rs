@@ -1,13 +1,11 @@
 //! The fleet's aggregates in SQLite: four grouped scans, in one read transaction.
 
 use async_trait::async_trait;
-use sqlx::Row;
 
 use super::SqliteStore;
 use crate::store::StoreError;
 use crate::store::error::During;
 use crate::store::fleet::{Fleet, FleetSummary, Tally};
-use crate::store::rows;
 
 #[async_trait]
 impl Fleet for SqliteStore {
@@ -23,9 +21,7 @@ impl Fleet for SqliteStore {
         .fetch_all(&mut *tx)
         .await
         .during(READING)?;
-        for row in &statuses {
-            tally.status(row.try_get("status")?, row.try_get("n")?);
-        }
+        tally.statuses(&statuses)?;
         let steps = sqlx::query(
             "SELECT verdict, step, COUNT(*) AS n FROM user_state
              WHERE verdict IS NOT NULL AND step IS NOT NULL GROUP BY verdict, step",
@@ -33,11 +29,7 @@ impl Fleet for SqliteStore {
         .fetch_all(&mut *tx)
         .await
         .during(READING)?;
-        for row in &steps {
-            let verdict = rows::verdict(&row.try_get::<String, _>("verdict")?)?;
-            let step = rows::step(&row.try_get::<String, _>("step")?)?;
-            tally.step(verdict, step, row.try_get("n")?);
-        }
+        tally.steps(&steps)?;
         // fleet::bin_of in SQL: the same product, truncated (it is not negative).
         let histograms = sqlx::query(
             "SELECT 0 AS accuracy, MIN(CAST(consistency_ratio * ?1 AS INTEGER), ?1 - 1) AS bin,
@@ -52,10 +44,7 @@ impl Fleet for SqliteStore {
         .fetch_all(&mut *tx)
         .await
         .during(READING)?;
-        for row in &histograms {
-            let accuracy: i64 = row.try_get("accuracy")?;
-            tally.bin(accuracy == 1, row.try_get("bin")?, row.try_get("n")?);
-        }
+        tally.bins(&histograms)?;
         tx.commit().await.during(READING)?;
         Ok(tally.done())
     }

@@ -8,12 +8,11 @@ use axum::response::Response;
 use maud::{Markup, html};
 
 use super::{RatioTexts, figure, ratio};
-use crate::http::error::ApiError;
 use crate::http::evaluation::{Evaluation, MAX_USERS, evaluate};
 use crate::http::extract::QueryParams;
 use crate::http::state::AppState;
 use crate::ui::charts::heat_map;
-use crate::ui::layout::{PageError, Section, html_response, page};
+use crate::ui::layout::{PageError, Section, html_response, invalid_input, page};
 use crate::ui::session::Viewer;
 
 /// `GET /ui/evaluation?users=a,b`.
@@ -24,15 +23,8 @@ pub async fn show(
 ) -> Result<Response, PageError> {
     let users = query.get("users").map(str::trim).filter(|u| !u.is_empty());
     let (status, result) = match evaluate(&state, users).await {
-        Ok(evaluation) => (StatusCode::OK, html! { (matrix(&evaluation)) }),
-        Err(ApiError::Invalid(errors)) => {
-            let detail: Vec<&str> = errors.iter().map(|e| e.detail.as_str()).collect();
-            (
-                StatusCode::UNPROCESSABLE_ENTITY,
-                html! { p.error role="alert" { (detail.join("; ")) } },
-            )
-        }
-        Err(e) => return Err(e.into()),
+        Ok(evaluation) => (StatusCode::OK, matrix(&evaluation)),
+        Err(e) => invalid_input(e)?,
     };
     let body = html! {
         form.query method="get" action="/ui/evaluation" {

@@ -14,7 +14,7 @@ use crate::http::extract::QueryParams;
 use crate::http::state::AppState;
 use crate::http::users::{UserPage, page as user_page};
 use crate::store::users::UserPrefix;
-use crate::ui::layout::{PageError, Section, html_response, page};
+use crate::ui::layout::{PageError, Section, html_response, invalid_input, page};
 use crate::ui::session::Viewer;
 
 /// Users per page.
@@ -39,14 +39,7 @@ pub async fn show(
     };
     let (status, result) = match listed.await {
         Ok(users) => (StatusCode::OK, list(&users, prefix_text)),
-        Err(ApiError::Invalid(errors)) => {
-            let detail: Vec<&str> = errors.iter().map(|e| e.detail.as_str()).collect();
-            (
-                StatusCode::UNPROCESSABLE_ENTITY,
-                html! { p.error role="alert" { (detail.join("; ")) } },
-            )
-        }
-        Err(e) => return Err(e.into()),
+        Err(e) => invalid_input(e)?,
     };
     let body = html! {
         form.query method="get" action="/ui/users" {
