@@ -136,7 +136,10 @@ pub async fn run(
         shutdown.clone(),
     ));
 
-    tracker.spawn(sample_activity(Arc::clone(&metrics), shutdown.clone()));
+    if args.role != crate::config::ProcessRole::Worker {
+        // For the dashboard's pages, which a worker does not serve.
+        tracker.spawn(sample_activity(Arc::clone(&metrics), shutdown.clone()));
+    }
 
     let worker = Arc::new(Worker::new(
         Arc::clone(&store),

@@ -30,7 +30,7 @@ impl Render for N {
     }
 }
 
-/// A colour of [`shade`], grey for no value, written straight into the page.
+/// A colour of [`rgb`], grey for no value, written straight into the page.
 #[derive(Debug, Clone, Copy)]
 struct Shade(Option<f64>);
 
@@ -144,11 +144,6 @@ fn fmt_count(x: f64) -> String {
 pub const SCALE_FLOOR: f64 = 0.5;
 
 /// The colour of an accuracy: from pale yellow ([`SCALE_FLOOR`] and below) to dark blue (1).
-pub fn shade(value: f64) -> String {
-    let [r, g, b] = rgb(value);
-    format!("#{r:02x}{g:02x}{b:02x}")
-}
-
 fn rgb(value: f64) -> [u8; 3] {
     // Three stops, so that the middle of the scale is a colour rather than a grey.
     const STOPS: [[f64; 3]; 3] = [
@@ -166,7 +161,7 @@ fn rgb(value: f64) -> [u8; 3] {
     [mix(0), mix(1), mix(2)]
 }
 
-/// Whether text on [`shade`]'s colour of `value` reads better white.
+/// Whether text on [`rgb`]'s colour of `value` reads better white.
 fn dark(value: f64) -> bool {
     value > SCALE_FLOOR + 0.6 * (1.0 - SCALE_FLOOR)
 }
@@ -355,9 +350,11 @@ mod tests {
         assert_eq!(marks(&svg), 4);
         assert!(svg.contains("<title>a&lt;b on c: –</title>") && !svg.contains("a<b"));
         assert!(svg.contains("<title>c on a&lt;b: 0.100</title>"));
+        let shade = |v: f64| Shade(Some(v)).render().into_string();
         assert_eq!(shade(0.0), "#fff7bc");
         assert_eq!(shade(SCALE_FLOOR), "#fff7bc");
         assert_eq!(shade(1.0), "#08306b");
+        assert_eq!(Shade(None).render().into_string(), "#d5dbe1");
     }
 
     #[test]

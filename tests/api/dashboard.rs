@@ -100,12 +100,7 @@ pub fn cells(html: &str, id: &str) -> Vec<Vec<String>> {
 
 /// The number of rows in the body of the table `id`.
 pub fn rows(html: &str, id: &str) -> usize {
-    let start = html
-        .find(&format!("<table id=\"{id}\""))
-        .unwrap_or_else(|| panic!("no table {id}"));
-    let body = start + html[start..].find("<tbody>").unwrap();
-    let end = body + html[body..].find("</tbody>").unwrap();
-    html[body..end].matches("<tr>").count()
+    cells(html, id).len()
 }
 
 impl Browser {
