@@ -6,7 +6,8 @@
 # drawn from), interleaved request by request, REQUESTS per round, ROUNDS rounds (200, 3);
 # prints the medians and 99th percentiles in ms. The evaluation's matrix is cached until a
 # model or demonstration changes: "cold" requests follow a new demonstration, so they compute
-# it again.
+# that user's row again, and "full" requests alternate two orders of the same users, so each
+# computes the whole matrix, every test set read from the store.
 #
 #   benches/load/ui.sh    # REQUESTS=100 for a shorter run
 set -euo pipefail
@@ -62,7 +63,7 @@ time_ms() {
         | awk -v p="$path" '$1 != 200 { print p ": status " $1 > "/dev/stderr"; exit 1 } { printf "%.3f\n", $2 * 1000 }'
 }
 
-for name in healthz fleet evaluation evaluation_json evaluation_cold; do : > "$work/$name.ms"; done
+for name in healthz fleet evaluation evaluation_json evaluation_cold evaluation_full; do : > "$work/$name.ms"; done
 for round in $(seq "$ROUNDS"); do
     for _ in $(seq "$REQUESTS"); do
         time_ms /healthz >> "$work/healthz.ms"
@@ -79,8 +80,14 @@ for round in $(seq "$ROUNDS"); do
         time_ms "/ui/evaluation?users=$evaluated" -H "Cookie: $cookie" >> "$work/evaluation_cold.ms"
     done
 done
+reversed=$(tr ',' '\n' <<< "$evaluated" | tac | paste -sd, -)
+for _ in $(seq 10); do
+    for users in "$reversed" "$evaluated"; do
+        time_ms "/ui/evaluation?users=$users" -H "Cookie: $cookie" >> "$work/evaluation_full.ms"
+    done
+done
 p99() { sort -g | awk '{ a[++n] = $1 } END { i = int(0.99 * n); if (i < 1) i = 1; print a[i] }'; }
-for name in healthz fleet evaluation evaluation_json evaluation_cold; do
+for name in healthz fleet evaluation evaluation_json evaluation_cold evaluation_full; do
     printf '%-16s median %7.2f ms  p99 %7.2f ms  (%d requests)\n' "$name" \
         "$(median < "$work/$name.ms")" "$(p99 < "$work/$name.ms")" "$(wc -l < "$work/$name.ms")"
 done

@@ -1,7 +1,8 @@
 //! `GET /v1/evaluation`: the paper's TABLE III over users with demonstrations.
 //!
 //! The matrix costs (users² × demonstrations) forward passes, so the last answer is cached
-//! and reused until a model, a demonstration or a user changes (the cache's generation).
+//! and reused until a model, a demonstration or a user changes (the cache's generation);
+//! after a change, the cells whose demonstrations and model are unchanged are kept.
 
 use std::sync::{Arc, Mutex};
 
@@ -14,7 +15,7 @@ use super::extract::QueryParams;
 use super::state::AppState;
 use crate::domain::ids::UserId;
 use crate::learn::Demonstration;
-use crate::learn::evaluation::{cross_matrix, customized_means, test_accuracy};
+use crate::learn::evaluation::{CrossMatrix, customized_means, test_accuracy};
 use crate::learn::model::Model;
 
 /// Most users in one evaluation.
@@ -45,6 +46,7 @@ struct Cached {
     users: Vec<UserId>,
     generation: u64,
     evaluation: Arc<Evaluation>,
+    matrix: Arc<CrossMatrix>,
 }
 
 fn parse_users(text: &str) -> Result<Vec<UserId>, ApiError> {
@@ -111,20 +113,21 @@ pub async fn evaluate(state: &AppState, users: Option<&str>) -> Result<Arc<Evalu
         }
     };
     let generation = state.cache.generation();
-    {
+    let previous = {
         let last = state
             .evaluation
             .last
             .lock()
             .unwrap_or_else(|p| p.into_inner());
-        if let Some(c) = last.as_ref()
-            && c.users == users
-            && c.generation == generation
-        {
-            return Ok(Arc::clone(&c.evaluation));
+        match last.as_ref() {
+            Some(c) if c.users == users && c.generation == generation => {
+                return Ok(Arc::clone(&c.evaluation));
+            }
+            Some(c) if c.users == users => Some((Arc::clone(&c.matrix), c.generation)),
+            _ => None,
         }
-    }
-    let demos = state.store.demonstrations(&users).await?;
+    };
+    let tests = test_sets(state, &users, previous.as_ref()).await?;
     let mut models = Vec::with_capacity(users.len());
     for user in &users {
         models.push(
@@ -139,10 +142,16 @@ pub async fn evaluate(state: &AppState, users: Option<&str>) -> Result<Arc<Evalu
         );
     }
     let population = state.cache.population().map(|p| p.policy);
-    let computed =
-        tokio::task::spawn_blocking(move || compute(&demos, &models, population.as_ref()))
-            .await
-            .map_err(|e| ApiError::Internal(format!("evaluation failed: {e}")))?;
+    let (computed, matrix) = tokio::task::spawn_blocking(move || {
+        compute(
+            tests,
+            models,
+            population.as_ref(),
+            previous.as_ref().map(|(m, _)| &**m),
+        )
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("evaluation failed: {e}")))?;
     let evaluation = Arc::new(Evaluation {
         users: users.iter().map(ToString::to_string).collect(),
         ..computed
@@ -155,27 +164,61 @@ pub async fn evaluate(state: &AppState, users: Option<&str>) -> Result<Arc<Evalu
         users,
         generation,
         evaluation: Arc::clone(&evaluation),
+        matrix,
     });
     Ok(evaluation)
 }
 
+/// The users' test sets: as the earlier matrix (computed at a generation) has them where
+/// they did not change since, read from the store otherwise.
+async fn test_sets(
+    state: &AppState,
+    users: &[UserId],
+    previous: Option<&(Arc<CrossMatrix>, u64)>,
+) -> Result<Vec<Vec<Demonstration>>, ApiError> {
+    let known = previous.and_then(|(matrix, generation)| {
+        let changed = state.cache.test_sets_changed_since(*generation)?;
+        Some((matrix, changed))
+    });
+    let Some((matrix, changed)) = known else {
+        let read = state.store.demonstrations(users).await?;
+        return Ok(read.into_iter().map(|(_, d)| d).collect());
+    };
+    let mut tests = matrix.tests().to_vec();
+    let stale: Vec<UserId> = users
+        .iter()
+        .filter(|u| changed.contains(*u))
+        .cloned()
+        .collect();
+    if !stale.is_empty() {
+        for (user, demos) in state.store.demonstrations(&stale).await? {
+            if let Some(i) = users.iter().position(|u| *u == user) {
+                tests[i] = demos;
+            }
+        }
+    }
+    Ok(tests)
+}
+
+/// The evaluation, its matrix updated from `previous` (over the same users).
 fn compute(
-    demos: &[(UserId, Vec<Demonstration>)],
-    models: &[Option<Model>],
+    tests: Vec<Vec<Demonstration>>,
+    models: Vec<Option<Model>>,
     population: Option<&Model>,
-) -> Evaluation {
-    let tests: Vec<&[Demonstration]> = demos.iter().map(|(_, d)| d.as_slice()).collect();
-    let refs: Vec<Option<&Model>> = models.iter().map(Option::as_ref).collect();
-    let matrix = cross_matrix(&tests, &refs);
-    let (customized_mean, non_customized_mean) = customized_means(&matrix);
-    Evaluation {
+    previous: Option<&CrossMatrix>,
+) -> (Evaluation, Arc<CrossMatrix>) {
+    let population = tests
+        .iter()
+        .map(|t| population.and_then(|p| test_accuracy(p, t)))
+        .collect();
+    let matrix = CrossMatrix::update(previous, tests, models);
+    let (customized_mean, non_customized_mean) = customized_means(&matrix.matrix);
+    let evaluation = Evaluation {
         users: Vec::new(),
-        population: tests
-            .iter()
-            .map(|t| population.and_then(|p| test_accuracy(p, t)))
-            .collect(),
-        matrix,
+        population,
+        matrix: matrix.matrix.clone(),
         customized_mean,
         non_customized_mean,
-    }
+    };
+    (evaluation, Arc::new(matrix))
 }

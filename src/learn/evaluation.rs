@@ -3,6 +3,7 @@
 use super::features::Prepared;
 use super::model::Model;
 use super::{Demonstration, Feedback};
+use crate::domain::action::Action;
 
 /// Share of `feedback` whose implied true action the policy decides; `None` when empty.
 pub fn feedback_accuracy(policy: &Model, feedback: &[Feedback]) -> Option<f64> {
@@ -45,39 +46,144 @@ pub fn cross_matrix(
     test_sets: &[&[Demonstration]],
     models: &[Option<&Model>],
 ) -> Vec<Vec<Option<f64>>> {
-    let normalised: Vec<Vec<_>> = test_sets
-        .iter()
-        .map(|tests| {
+    let plan = vec![Row::Full; test_sets.len()];
+    compute_rows(test_sets, models, &plan)
+}
+
+/// A cross matrix with the test sets and models it was computed from, so that the next one
+/// over the same users computes only the cells a change reached: a user's new demonstration
+/// is one row, a newly published model one column.
+#[derive(Debug, Clone, Default)]
+pub struct CrossMatrix {
+    tests: Vec<Vec<Demonstration>>,
+    models: Vec<Option<Model>>,
+    /// `matrix[i][j]`, as [`cross_matrix`] computes it.
+    pub matrix: Vec<Vec<Option<f64>>>,
+}
+
+impl CrossMatrix {
+    /// The test sets, a row each.
+    pub fn tests(&self) -> &[Vec<Demonstration>] {
+        &self.tests
+    }
+
+    /// The matrix of `tests` × `models`, taking from `previous` (computed over the same users
+    /// in the same order) every cell whose test set and model are unchanged. Cells are
+    /// compared by their inputs, so the result is [`cross_matrix`]'s whatever changed.
+    pub fn update(
+        previous: Option<&Self>,
+        tests: Vec<Vec<Demonstration>>,
+        models: Vec<Option<Model>>,
+    ) -> Self {
+        let previous =
+            previous.filter(|p| p.tests.len() == tests.len() && p.models.len() == models.len());
+        let changed: Vec<usize> = previous.map_or_else(Vec::new, |p| {
+            (0..models.len())
+                .filter(|&j| p.models[j] != models[j])
+                .collect()
+        });
+        let plan: Vec<Row> = match previous {
+            Some(p) => (0..tests.len())
+                .map(|i| {
+                    if p.tests[i] != tests[i] {
+                        Row::Full
+                    } else if changed.is_empty() {
+                        Row::Same(&p.matrix[i])
+                    } else {
+                        Row::Columns(&p.matrix[i], &changed)
+                    }
+                })
+                .collect(),
+            None => vec![Row::Full; tests.len()],
+        };
+        let sets: Vec<&[Demonstration]> = tests.iter().map(Vec::as_slice).collect();
+        let refs: Vec<Option<&Model>> = models.iter().map(Option::as_ref).collect();
+        let matrix = compute_rows(&sets, &refs, &plan);
+        Self {
+            tests,
+            models,
+            matrix,
+        }
+    }
+}
+
+/// What one row of a matrix needs.
+#[derive(Debug, Clone, Copy)]
+enum Row<'a> {
+    /// Every cell.
+    Full,
+    /// The cells of these columns; the others as in the earlier row.
+    Columns(&'a [Option<f64>], &'a [usize]),
+    /// Nothing: the earlier row.
+    Same(&'a [Option<f64>]),
+}
+
+impl Row<'_> {
+    /// Model decisions it takes on a test set of `tests`, among `models`.
+    fn work(&self, tests: usize, models: usize) -> usize {
+        match self {
+            Self::Full => tests * models,
+            Self::Columns(_, columns) => tests * columns.len(),
+            Self::Same(_) => 0,
+        }
+    }
+}
+
+/// The rows of the matrix as `plan` asks, on every core when the work is large.
+fn compute_rows(
+    test_sets: &[&[Demonstration]],
+    models: &[Option<&Model>],
+    plan: &[Row],
+) -> Vec<Vec<Option<f64>>> {
+    let cell = |tests: &[(Prepared, Action)], model: Option<&Model>| {
+        model.and_then(|p| {
+            share(
+                tests
+                    .iter()
+                    .map(|(x, action)| p.decide_prepared(x) == *action),
+            )
+        })
+    };
+    let row = |(tests, plan): (&&[Demonstration], &Row)| -> Vec<Option<f64>> {
+        let prepare = || -> Vec<(Prepared, Action)> {
             tests
                 .iter()
                 .map(|d| (Prepared::new(d.context.normalised()), d.action))
                 .collect()
-        })
-        .collect();
-    let row = |tests: &Vec<_>| -> Vec<Option<f64>> {
-        models
-            .iter()
-            .map(|m| {
-                m.and_then(|p| {
-                    share(
-                        tests
-                            .iter()
-                            .map(|(x, action)| p.decide_prepared(x) == *action),
-                    )
-                })
-            })
-            .collect()
+        };
+        match plan {
+            Row::Full => {
+                let tests = prepare();
+                models.iter().map(|m| cell(&tests, *m)).collect()
+            }
+            Row::Columns(earlier, columns) => {
+                let tests = prepare();
+                let mut cells = earlier.to_vec();
+                for &j in *columns {
+                    cells[j] = cell(&tests, models[j]);
+                }
+                cells
+            }
+            Row::Same(earlier) => earlier.to_vec(),
+        }
     };
-    let work: usize = normalised.iter().map(Vec::len).sum::<usize>() * models.len();
+    let work: usize = test_sets
+        .iter()
+        .zip(plan)
+        .map(|(tests, plan)| plan.work(tests.len(), models.len()))
+        .sum();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if work < PARALLEL_FROM || threads < 2 || normalised.len() < 2 {
-        return normalised.iter().map(row).collect();
+    if work < PARALLEL_FROM || threads < 2 || test_sets.len() < 2 {
+        return test_sets.iter().zip(plan).map(row).collect();
     }
-    let band = normalised.len().div_ceil(threads);
+    let band = test_sets.len().div_ceil(threads);
     std::thread::scope(|scope| {
-        let bands: Vec<_> = normalised
+        let bands: Vec<_> = test_sets
             .chunks(band)
-            .map(|rows| scope.spawn(move || rows.iter().map(row).collect::<Vec<_>>()))
+            .zip(plan.chunks(band))
+            .map(|(sets, plans)| {
+                scope.spawn(move || sets.iter().zip(plans).map(row).collect::<Vec<_>>())
+            })
             .collect();
         bands
             .into_iter()
@@ -182,13 +288,12 @@ mod tests {
         assert_eq!(non_customized, Some(0.25));
     }
 
-    #[test]
-    fn a_large_matrix_on_every_core_is_the_cell_by_cell_one() {
+    /// `n` models of every learner, their weights spread.
+    fn mixed_models(n: usize) -> Vec<Model> {
         use crate::learn::features::Basis;
         use crate::learn::model::LogisticModel;
         use crate::learn::network::Policy;
-        // 60 users × 60 models × 48 demonstrations: above the parallel threshold.
-        let models: Vec<Model> = (0..60)
+        (0..n)
             .map(|k| {
                 let values: Vec<f64> = (0..Policy::PARAMS)
                     .map(|p| (((k * 31 + p * 17) % 13) as f64 - 6.0) / 3.0)
@@ -211,8 +316,12 @@ mod tests {
                     }
                 }
             })
-            .collect();
-        let tests: Vec<Vec<Demonstration>> = (0..60)
+            .collect()
+    }
+
+    /// `n` users' 48 demonstrations each, spread over the contexts.
+    fn spread_tests(n: usize) -> Vec<Vec<Demonstration>> {
+        (0..n)
             .map(|u| {
                 (0..48)
                     .map(|d| {
@@ -233,7 +342,14 @@ mod tests {
                     })
                     .collect()
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn a_large_matrix_on_every_core_is_the_cell_by_cell_one() {
+        // 60 users × 60 models × 48 demonstrations: above the parallel threshold.
+        let models = mixed_models(60);
+        let tests = spread_tests(60);
         let sets: Vec<&[Demonstration]> = tests.iter().map(Vec::as_slice).collect();
         let mut refs: Vec<Option<&Model>> = models.iter().map(Some).collect();
         refs[5] = None;
@@ -248,5 +364,39 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn an_update_recomputes_the_changed_rows_and_columns_and_keeps_the_rest() {
+        let tests = spread_tests(60);
+        let models: Vec<Option<Model>> = mixed_models(60).into_iter().map(Some).collect();
+        let mut previous = CrossMatrix::update(None, tests.clone(), models.clone());
+        // A marker in cells the update must take as they are, and in cells it must not.
+        for (i, j) in [(0, 0), (10, 20), (3, 3), (20, 7), (30, 9)] {
+            previous.matrix[i][j] = Some(-1.0);
+        }
+        let mut tests = tests;
+        tests[3].push(demo(45.0, Action::LaneChange));
+        let mut models = models;
+        models[7] = mixed_models(61).pop();
+        models[9] = None;
+        let updated = CrossMatrix::update(Some(&previous), tests.clone(), models.clone());
+        assert_eq!(updated.matrix[0][0], Some(-1.0));
+        assert_eq!(updated.matrix[10][20], Some(-1.0));
+        let sets: Vec<&[Demonstration]> = tests.iter().map(Vec::as_slice).collect();
+        let refs: Vec<Option<&Model>> = models.iter().map(Option::as_ref).collect();
+        let fresh = cross_matrix(&sets, &refs);
+        for (i, row) in fresh.iter().enumerate() {
+            for (j, cell) in row.iter().enumerate() {
+                if [(0, 0), (10, 20)].contains(&(i, j)) {
+                    continue;
+                }
+                assert_eq!(updated.matrix[i][j], *cell, "{i}, {j}");
+            }
+        }
+        assert_eq!(updated.matrix[30][9], None);
+        // Over other users (another count), nothing is taken from the earlier matrix.
+        let fewer = CrossMatrix::update(Some(&previous), tests[..59].to_vec(), models.clone());
+        assert_eq!(fewer.matrix[0][0], fresh[0][0]);
     }
 }

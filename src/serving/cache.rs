@@ -11,6 +11,7 @@ use std::hash::{BuildHasher, BuildHasherDefault, Hash, Hasher, RandomState};
 use std::sync::RwLock;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
+use super::test_set_changes::TestSetChanges;
 use crate::domain::ids::UserId;
 use crate::store::models::ServedPolicy;
 use crate::store::{Change, ChangeSink};
@@ -89,6 +90,7 @@ pub struct PolicyCache {
     tombstones: RwLock<HashSet<UserId>>,
     warm: AtomicBool,
     generation: AtomicU64,
+    test_sets: TestSetChanges,
 }
 
 impl Default for PolicyCache {
@@ -100,6 +102,7 @@ impl Default for PolicyCache {
             tombstones: RwLock::default(),
             warm: AtomicBool::new(false),
             generation: AtomicU64::new(0),
+            test_sets: TestSetChanges::default(),
         }
     }
 }
@@ -163,6 +166,7 @@ impl PolicyCache {
                 .unwrap_or_else(|p| p.into_inner())
                 .retain(|key, _| keep.contains(key));
         }
+        self.test_sets.record_all(self.generation());
         self.generation.fetch_add(1, Ordering::AcqRel);
     }
 
@@ -213,6 +217,12 @@ impl PolicyCache {
     pub fn generation(&self) -> u64 {
         self.generation.load(Ordering::Acquire)
     }
+
+    /// The users whose demonstrations may have changed since `generation`, or `None` when
+    /// that is not known: the evaluation reads again only their test sets.
+    pub fn test_sets_changed_since(&self, generation: u64) -> Option<HashSet<UserId>> {
+        self.test_sets.since(generation)
+    }
 }
 
 impl ChangeSink for PolicyCache {
@@ -227,6 +237,7 @@ impl ChangeSink for PolicyCache {
             }
             Change::PopulationPublished(policy) => self.load_population(policy.clone()),
             Change::Erased(user_id) => {
+                self.test_sets.record(self.generation(), user_id);
                 if !self.is_warm() {
                     self.tombstones
                         .write()
@@ -239,7 +250,9 @@ impl ChangeSink for PolicyCache {
                     .unwrap_or_else(|p| p.into_inner())
                     .remove(&key);
             }
-            Change::DemonstrationsChanged(_) => {}
+            Change::DemonstrationsChanged(user_id) => {
+                self.test_sets.record(self.generation(), user_id);
+            }
         }
         self.generation.fetch_add(1, Ordering::AcqRel);
     }

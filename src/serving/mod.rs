@@ -9,3 +9,4 @@ pub mod decision_id;
 pub mod envelope;
 pub mod exploration;
 pub mod follow;
+pub mod test_set_changes;

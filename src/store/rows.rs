@@ -342,3 +342,24 @@ pub fn demonstration(row: &impl Columns) -> Result<Demonstration, StoreError> {
         action: action(row)?,
     })
 }
+
+/// Each of `users` with its demonstrations among `rows` (rows of other users are ignored),
+/// in the order of `users`.
+pub fn demonstrations_by_user(
+    users: &[UserId],
+    rows: &[impl Columns],
+) -> Result<Vec<(UserId, Vec<Demonstration>)>, StoreError> {
+    let position: std::collections::HashMap<&str, usize> = users
+        .iter()
+        .enumerate()
+        .map(|(i, u)| (u.as_str(), i))
+        .collect();
+    let mut out: Vec<(UserId, Vec<Demonstration>)> =
+        users.iter().map(|u| (u.clone(), Vec::new())).collect();
+    for row in rows {
+        if let Some(&i) = position.get(row.text("user_id")?.as_str()) {
+            out[i].1.push(demonstration(row)?);
+        }
+    }
+    Ok(out)
+}

@@ -129,18 +129,7 @@ impl Demonstrations for PostgresStore {
         .fetch_all(&self.pool)
         .await
         .during("reading demonstrations")?;
-        let mut out: Vec<(UserId, Vec<Demonstration>)> =
-            users.iter().map(|u| (u.clone(), Vec::new())).collect();
-        for row in &rows {
-            let user = row.text("user_id").during("reading demonstrations")?;
-            if let Some((_, list)) = out.iter_mut().find(|(u, _)| u.as_str() == user) {
-                list.push(Demonstration {
-                    context: rows::context(row)?,
-                    action: rows::action(row)?,
-                });
-            }
-        }
-        Ok(out)
+        rows::demonstrations_by_user(users, &rows)
     }
 
     async fn users_with_demonstrations(&self, limit: u32) -> Result<Vec<UserId>, StoreError> {

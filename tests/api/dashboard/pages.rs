@@ -5,7 +5,10 @@ use reqwest::StatusCode;
 use serde_json::{Value, json};
 
 use super::{Browser, FLEET, cells, figure, fleet_settings, rows, seed_fleet};
-use crate::helpers::{TestApp, spawn_app, spawn_app_with};
+use tactician::domain::action::Action;
+use tactician::sim::subjects::PANEL;
+
+use crate::helpers::{TestApp, ctx_json, session, spawn_app, spawn_app_with};
 
 /// The API's number as the pages write it: three decimals, a dash for null.
 fn ratio(v: &Value) -> String {
@@ -147,6 +150,42 @@ async fn every_page_shows_the_apis_figures_for_a_seeded_fleet() {
         ratio(&chosen["matrix"][0][1])
     )));
 
+    // A new demonstration changes its user's row, computed again, and no other: one the
+    // user's own model misses, so that its cell cannot stay as it was.
+    let mut demos = session(&PANEL[1], 301).test_set;
+    let mut extra = demos[0];
+    let served = app.decide("s2", ctx_json(&extra.context), false).await;
+    extra.action = if served["action"] == "lane_change" {
+        Action::LaneKeep
+    } else {
+        Action::LaneChange
+    };
+    let (status, _) = app
+        .demonstration(
+            "s2",
+            json!({"event_id": "extra", "action": extra.action.as_str(),
+                   "context": ctx_json(&extra.context)}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED);
+    demos.push(extra);
+    let (_, after) = app.get("/v1/evaluation?users=s2,s1").await;
+    for (j, model) in ["s2", "s1"].iter().enumerate() {
+        let mut hits = 0;
+        for demo in &demos {
+            let d = app.decide(model, ctx_json(&demo.context), false).await;
+            hits += usize::from(d["action"] == demo.action.as_str());
+        }
+        assert_eq!(
+            after["matrix"][0][j].as_f64(),
+            Some(hits as f64 / demos.len() as f64),
+            "{model}'s model on s2's {} demonstrations",
+            demos.len()
+        );
+    }
+    assert_eq!(after["matrix"][1], chosen["matrix"][1]);
+    assert_ne!(after["matrix"][0], chosen["matrix"][0]);
+
     // The users list, as the API lists them.
     let page = browser.get(&app, "/ui/users?prefix=s").await;
     let listed = api_users(&app, "&prefix=s").await;
@@ -215,6 +254,14 @@ async fn every_page_shows_the_apis_figures_for_a_seeded_fleet() {
             assert_eq!(page.marks("chart-curve"), 2 * points, "{name}");
         }
     }
+
+    // An erased user's row and column empty, the other user's cell kept.
+    assert_eq!(app.delete("/v1/users/s1").await, StatusCode::NO_CONTENT);
+    let (_, erased) = app.get("/v1/evaluation?users=s2,s1").await;
+    assert_eq!(
+        erased["matrix"],
+        json!([[after["matrix"][0][0], null], [null, null]])
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
