@@ -41,7 +41,7 @@ fn cache(users: &[UserId]) -> PolicyCache {
             user,
             ServedPolicy {
                 version: 1,
-                policy: Model::Paper(policy),
+                policy: Model::paper(policy),
             },
         );
     }

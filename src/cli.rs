@@ -139,6 +139,13 @@ pub struct ReproduceArgs {
     /// (the last three use `--seed-base` as their seed).
     #[arg(long, value_enum, default_value_t = Protocol::Paper)]
     pub protocol: Protocol,
+    /// `--protocol online` only: the safety envelope's least rear gap for a lane change, m
+    /// (0: off), as `serve` takes it.
+    #[arg(long, default_value_t = 0.0)]
+    pub min_rear_gap_m: f64,
+    /// `--protocol online` only: the envelope's least rear time gap, s (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub min_rear_time_gap_s: f64,
 }
 
 /// The protocols of `reproduce`.
@@ -158,6 +165,15 @@ pub enum Protocol {
 /// Runs `reproduce`, printing the report to stdout and a progress bar to stderr.
 pub fn reproduce(args: &ReproduceArgs) -> Result<(), Box<dyn std::error::Error>> {
     let hyperparams = Hyperparams::default().validate()?;
+    let limits = crate::sim::online::Limits {
+        min_rear_gap_m: args.min_rear_gap_m,
+        min_rear_time_gap_s: args.min_rear_time_gap_s,
+    };
+    if args.protocol != Protocol::Online && limits != crate::sim::online::Limits::default() {
+        return Err(
+            "--min-rear-gap-m and --min-rear-time-gap-s apply to --protocol online only".into(),
+        );
+    }
     let print = |table: String, json: String| match args.format {
         Format::Table => print!("{table}"),
         Format::Json => println!("{json}"),
@@ -215,7 +231,8 @@ pub fn reproduce(args: &ReproduceArgs) -> Result<(), Box<dyn std::error::Error>>
                 crate::sim::online::ROUNDS,
                 &settings,
                 &strategies,
-            );
+                limits,
+            )?;
             print(
                 crate::sim::online::render(&report),
                 serde_json::to_string_pretty(&report)?,

@@ -117,7 +117,19 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("tactician: {e}");
+            // The causes too: "database unavailable while connecting" alone does not say
+            // that the server's certificate was refused.
+            let mut text = format!("tactician: {e}");
+            let mut source = e.source();
+            while let Some(cause) = source {
+                let cause_text = cause.to_string();
+                if !text.ends_with(&cause_text) {
+                    text.push_str(": ");
+                    text.push_str(&cause_text);
+                }
+                source = cause.source();
+            }
+            eprintln!("{text}");
             std::process::ExitCode::FAILURE
         }
     }

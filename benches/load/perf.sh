@@ -12,7 +12,9 @@
 #   benches/load/perf.sh population  # peak memory and time of a population retrain on 1 000 000 pooled events
 #   benches/load/perf.sh all
 #
-# Settings: ROUNDS (3), DURATION seconds per run (10), CONNECTIONS (64), USERS (100000).
+# Settings: ROUNDS (3), DURATION seconds per run (10), CONNECTIONS (64), USERS (100000),
+# MODELS (paper): the fixture's models, `paper` (each user's own paper network) or `selected`
+# (the default settings' shape: a blend with the population prior and 8 bootstrap members).
 set -euo pipefail
 source "$(dirname "$0")/common.sh"
 ROUNDS=${ROUNDS:-3}
@@ -21,14 +23,19 @@ CONNECTIONS=${CONNECTIONS:-64}
 export USERS=${USERS:-100000}
 export TOKEN="perf-admin-$(head -c 12 /dev/urandom | od -An -tx1 | tr -d ' \n')"
 lua="$load_root/benches/load"
-fixture="$load_root/target/bench/users-$USERS.db"
+MODELS=${MODELS:-paper}
+case "$MODELS" in
+    paper) fixture="$load_root/target/bench/users-$USERS.db" ;;
+    selected) fixture="$load_root/target/bench/users-$USERS-selected.db" ;;
+    *) echo "MODELS=$MODELS: paper or selected" >&2; exit 2 ;;
+esac
 
 
 ensure_fixture() {
     if [ ! -f "$fixture" ]; then
         mkdir -p "$(dirname "$fixture")"
         (cd "$load_root" && cargo build --release --locked --quiet --example fixture)
-        "$load_root/target/release/examples/fixture" "$fixture" "$USERS" 36
+        "$load_root/target/release/examples/fixture" "$fixture" "$USERS" 36 "$MODELS"
     fi
     # A copy over a database whose WAL is still beside it would be read through that stale
     # log (a server stopped uncleanly leaves one): away with it first.

@@ -18,6 +18,10 @@ use crate::learn::Demonstration;
 use crate::learn::evaluation::{CrossMatrix, customized_means, test_accuracy};
 use crate::learn::model::Model;
 
+/// Store reads a full evaluation's test sets are split into: one a core here, leaving
+/// SQLite's other readers to other requests.
+const READS: usize = 2;
+
 /// Most users in one evaluation.
 pub const MAX_USERS: usize = 200;
 
@@ -181,8 +185,13 @@ async fn test_sets(
         Some((matrix, changed))
     });
     let Some((matrix, changed)) = known else {
-        let read = state.store.demonstrations(users).await?;
-        return Ok(read.into_iter().map(|(_, d)| d).collect());
+        // Reads at once, a share of the users each: decoding 200 users' rows is most of a
+        // full evaluation's store time, and each read decodes on a connection (a thread, on
+        // SQLite) of its own.
+        let share = users.len().div_ceil(READS).max(1);
+        let reads = users.chunks(share).map(|u| state.store.demonstrations(u));
+        let read = futures_util::future::try_join_all(reads).await?;
+        return Ok(read.into_iter().flatten().map(|(_, d)| d).collect());
     };
     let mut tests = matrix.tests().to_vec();
     let stale: Vec<UserId> = users

@@ -57,6 +57,16 @@ impl Votes {
 }
 
 impl Ensemble {
+    /// The same members beside another `model` of the same shape (the serving cache's copy
+    /// of the same model with a shared prior).
+    pub fn with_model(&self, model: Model) -> Self {
+        Self {
+            model,
+            width: self.width,
+            params: self.params.clone(),
+        }
+    }
+
     /// An ensemble of `model` with members' personal models of the same learner; every
     /// parameter finite, at least one member, at most [`MAX_MEMBERS`].
     pub fn new(model: Model, members: &[Model]) -> Result<Self, String> {
@@ -132,7 +142,7 @@ impl Ensemble {
                     };
                     let change = match prior {
                         Some((weight, population)) => {
-                            let own = Model::Paper(policy).preference_normalised(x);
+                            let own = policy.preference_normalised(x);
                             preferred(blend(weight, own, population)) == Action::LaneChange
                         }
                         None => policy.decide_normalised(x) == Action::LaneChange,

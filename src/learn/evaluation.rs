@@ -226,7 +226,7 @@ mod tests {
         use crate::learn::network::Policy;
         let mut values = [0.0; Policy::PARAMS];
         values[Policy::PARAMS - 2 + action.index()] = 1.0;
-        Model::Paper(Policy::from_slice(&values).unwrap())
+        Model::paper(Policy::from_slice(&values).unwrap())
     }
 
     fn demo(front: f64, action: Action) -> Demonstration {
@@ -299,7 +299,7 @@ mod tests {
                     .map(|p| (((k * 31 + p * 17) % 13) as f64 - 6.0) / 3.0)
                     .collect();
                 match k % 3 {
-                    0 => Model::Paper(Policy::from_slice(&values).unwrap()),
+                    0 => Model::paper(Policy::from_slice(&values).unwrap()),
                     // The logistic learners take the prepared rows' path.
                     basis => {
                         let basis = if basis == 1 {

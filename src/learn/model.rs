@@ -27,8 +27,10 @@ const LOGISTIC_FORMAT: u32 = 1;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "Stored", into = "Stored")]
 pub enum Model {
-    /// The paper's 3-4-2 network.
-    Paper(Policy),
+    /// The paper's 3-4-2 network; shared like the others, so that a model of any kind is two
+    /// words wherever it is held (a served model, a blend's two, an ensemble's), not the
+    /// network's 26 numbers.
+    Paper(Arc<Policy>),
     /// Logistic regression on a feature basis; shared, since the serving cache hands out
     /// copies on every decision.
     Logistic(Arc<LogisticModel>),
@@ -91,6 +93,36 @@ pub struct Blend {
 }
 
 impl Model {
+    /// The population model a blend (or an ensemble's blend) was trained beside, and its
+    /// version.
+    pub fn prior(&self) -> Option<(i64, &Model)> {
+        match self {
+            Self::Blend(b) => Some((b.population_version, &b.population)),
+            Self::Ensemble(e) => e.model.prior(),
+            Self::Paper(_) | Self::Logistic(_) => None,
+        }
+    }
+
+    /// The same model with `population`, equal to its prior, as the prior: lets the serving
+    /// cache hold one copy of a population version many users' models were blended with.
+    pub fn sharing_prior(&self, population: &Model) -> Model {
+        match self {
+            Self::Blend(b) => Self::Blend(Arc::new(Blend {
+                population: population.clone(),
+                ..(**b).clone()
+            })),
+            Self::Ensemble(e) => {
+                Self::Ensemble(Arc::new(e.with_model(e.model.sharing_prior(population))))
+            }
+            Self::Paper(_) | Self::Logistic(_) => self.clone(),
+        }
+    }
+
+    /// The paper's network as a model.
+    pub fn paper(policy: Policy) -> Self {
+        Self::Paper(Arc::new(policy))
+    }
+
     /// Which learner made it (the personal one of a blend).
     pub fn learner(&self) -> LearnerName {
         match self {
@@ -187,10 +219,7 @@ impl Model {
     /// complement (a consistent user agrees with exactly one arm).
     pub fn preference_normalised(&self, x: &[f64; N_FEATURES]) -> f64 {
         match self {
-            Self::Paper(p) => {
-                let [lane_change, lane_keep] = p.forward(x);
-                (lane_change + 1.0 - lane_keep) / 2.0
-            }
+            Self::Paper(p) => p.preference_normalised(x),
             Self::Logistic(m) => sigmoid(m.logit(x)),
             Self::Blend(b) => blend(
                 b.weight,
@@ -289,7 +318,7 @@ struct StoredPrior {
 impl From<Model> for Stored {
     fn from(model: Model) -> Self {
         match model {
-            Model::Paper(p) => Stored::Paper(p),
+            Model::Paper(p) => Stored::Paper(*p),
             Model::Logistic(m) => Stored::Named {
                 learner: LearnerName::of_basis(m.basis),
                 format: LOGISTIC_FORMAT,
@@ -315,7 +344,7 @@ impl TryFrom<Stored> for Model {
     type Error = String;
     fn try_from(stored: Stored) -> Result<Self, String> {
         match stored {
-            Stored::Paper(p) => Ok(Model::Paper(p)),
+            Stored::Paper(p) => Ok(Model::paper(p)),
             Stored::Named {
                 learner,
                 format,

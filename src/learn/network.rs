@@ -120,6 +120,14 @@ impl Policy {
         }
     }
 
+    /// The probability that `lane_change` is the wanted action: the mean of the
+    /// `lane_change` output and the `lane_keep` output's complement (a consistent user agrees
+    /// with exactly one arm).
+    pub fn preference_normalised(&self, x: &[f64; N_FEATURES]) -> f64 {
+        let [lane_change, lane_keep] = self.forward(x);
+        (lane_change + 1.0 - lane_keep) / 2.0
+    }
+
     /// The decision for a normalised input (higher output wins, a tie goes to `lane_keep`).
     ///
     /// The sigmoid is monotone, so a lane-change logit at or below the lane-keep one loses

@@ -11,6 +11,7 @@ use std::hash::{BuildHasher, BuildHasherDefault, Hash, Hasher, RandomState};
 use std::sync::RwLock;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
+use super::shared_priors::SharedPriors;
 use super::test_set_changes::TestSetChanges;
 use crate::domain::ids::UserId;
 use crate::store::models::ServedPolicy;
@@ -91,6 +92,7 @@ pub struct PolicyCache {
     warm: AtomicBool,
     generation: AtomicU64,
     test_sets: TestSetChanges,
+    priors: SharedPriors,
 }
 
 impl Default for PolicyCache {
@@ -103,6 +105,7 @@ impl Default for PolicyCache {
             warm: AtomicBool::new(false),
             generation: AtomicU64::new(0),
             test_sets: TestSetChanges::default(),
+            priors: SharedPriors::default(),
         }
     }
 }
@@ -142,6 +145,7 @@ impl PolicyCache {
             return;
         }
         let key = self.key(user.as_str());
+        let policy = self.priors.share(policy);
         let mut users = self.shard(key).write().unwrap_or_else(|p| p.into_inner());
         if newer(users.get(&key), &policy) {
             users.insert(key, policy);
@@ -267,7 +271,7 @@ mod tests {
     fn served(version: i64) -> ServedPolicy {
         ServedPolicy {
             version,
-            policy: Model::Paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
+            policy: Model::paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
         }
     }
 

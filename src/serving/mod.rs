@@ -9,4 +9,5 @@ pub mod decision_id;
 pub mod envelope;
 pub mod exploration;
 pub mod follow;
+pub mod shared_priors;
 pub mod test_set_changes;

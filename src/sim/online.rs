@@ -4,7 +4,8 @@
 //! noise, and are retrained every 10 events as the worker would (gate, then selection,
 //! publish on a pass), for 300 rounds per strategy. Reported: how often users agreed with what
 //! they were served, over all rounds and the last 100, the final greedy accuracy on fresh
-//! designations, and the gate's verdicts.
+//! designations, and the gate's verdicts; with a safety envelope, how many decisions fell
+//! inside it and how many lane changes were served there (none may be).
 //!
 //! The users share a population model, trained every 50 rounds on the pooled events of those
 //! who pass gate steps 1–2, as the worker does: it serves a user until their own model is
@@ -17,6 +18,7 @@ use serde::Serialize;
 use super::drivers::{Driver, fleet, random_context, test_set, unreliable};
 use super::parallel_map;
 use super::reproduce::derive;
+use crate::domain::action::Action;
 use crate::learn::Feedback;
 use crate::learn::answer_bias::AnswerCheck;
 use crate::learn::consistency::consistency;
@@ -80,6 +82,11 @@ pub struct StrategyRow {
     pub final_accuracy: f64,
     /// Share of each kind of user whose last verdict passed.
     pub passed: Vec<(String, f64)>,
+    /// Share of all users' decisions whose context was inside the envelope.
+    pub constrained: f64,
+    /// Lane changes served inside the envelope, by a check written apart from the
+    /// envelope's own: the figure that must be 0.
+    pub envelope_violations: usize,
 }
 
 /// The online protocol's report.
@@ -89,8 +96,29 @@ pub struct OnlineReport {
     pub seed: u64,
     /// Rounds per user.
     pub rounds: usize,
+    /// The envelope the decisions kept to.
+    pub limits: Limits,
     /// One row per strategy.
     pub strategies: Vec<StrategyRow>,
+}
+
+/// The safety envelope's limits (`--min-rear-gap-m`, `--min-rear-time-gap-s`; 0 is off).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Limits {
+    /// Least rear gap for a lane change, m.
+    pub min_rear_gap_m: f64,
+    /// Least rear time gap at the rear car's speed, s.
+    pub min_rear_time_gap_s: f64,
+}
+
+impl Limits {
+    /// Whether a lane change in `context` crosses a limit: the rule as documented, written
+    /// apart from [`Envelope::check`] so that the count checks it.
+    fn crossed_by(&self, context: &crate::domain::context::Context) -> bool {
+        let [_, rear_gap, rear_speed_kph] = context.values();
+        rear_gap < self.min_rear_gap_m
+            || (rear_speed_kph > 0.0 && rear_gap < self.min_rear_time_gap_s * rear_speed_kph / 3.6)
+    }
 }
 
 /// One user part-way: their events, published model and answers so far.
@@ -103,6 +131,9 @@ struct UserState {
     /// The last gate run passed steps 1–2: the user's events join the population's pool.
     consistent: bool,
     agreed: Vec<bool>,
+    /// Decisions inside the envelope, and lane changes served there.
+    constrained: usize,
+    violations: usize,
 }
 
 impl UserState {
@@ -114,6 +145,8 @@ impl UserState {
             passed: false,
             consistent: false,
             agreed: Vec::new(),
+            constrained: 0,
+            violations: 0,
         }
     }
 }
@@ -123,6 +156,8 @@ struct Loop<'a> {
     settings: &'a SelectionSettings,
     decisions: DecisionSettings,
     explore: bool,
+    /// What the violations are counted against (the envelope the decisions keep to).
+    limits: Limits,
 }
 
 impl Loop<'_> {
@@ -146,6 +181,10 @@ impl Loop<'_> {
             let votes = serving.and_then(|m| m.votes_normalised(&x));
             let draw = next.rng.random();
             let (choice, _) = choose(&self.decisions, &context, greedy, votes, self.explore, draw);
+            if self.limits.crossed_by(&context) {
+                next.constrained += 1;
+                next.violations += usize::from(choice.action == Action::LaneChange);
+            }
             let reward = driver.answer(&context, choice.action, round, &mut next.rng);
             next.agreed.push(reward.value() > 0.0);
             next.events.push((
@@ -247,13 +286,16 @@ fn share(values: impl Iterator<Item = bool>) -> f64 {
     if n == 0 { 0.0 } else { yes as f64 / n as f64 }
 }
 
-/// Runs the online protocol for `rounds` rounds under each of `strategies` (`(name, ε)`).
+/// Runs the online protocol for `rounds` rounds under each of `strategies` (`(name, ε)`),
+/// every decision kept out of the envelope of `limits`.
 pub fn run(
     seed: u64,
     rounds: usize,
     settings: &SelectionSettings,
     strategies: &[(&str, f64)],
-) -> OnlineReport {
+    limits: Limits,
+) -> Result<OnlineReport, String> {
+    let envelope = Envelope::new(limits.min_rear_gap_m, limits.min_rear_time_gap_s)?;
     let users = users();
     let rows = strategies
         .iter()
@@ -268,7 +310,7 @@ pub fn run(
             };
             let decisions = DecisionSettings {
                 exploration,
-                envelope: Envelope::OFF,
+                envelope,
             };
             let settings = SelectionSettings {
                 ensemble_members: exploration.ensemble_members(),
@@ -278,6 +320,7 @@ pub fn run(
                 settings: &settings,
                 decisions,
                 explore,
+                limits,
             };
             let (states, population) = follow_all(&users, seed, rounds, &run);
             let runs: Vec<UserRun> = states
@@ -336,56 +379,22 @@ pub fn run(
                 final_accuracy: consistent.iter().map(|r| r.accuracy).sum::<f64>()
                     / consistent.len().max(1) as f64,
                 passed,
+                constrained: states.iter().map(|s| s.constrained).sum::<usize>() as f64
+                    / states.iter().map(|s| s.events.len()).sum::<usize>().max(1) as f64,
+                envelope_violations: states.iter().map(|s| s.violations).sum(),
             }
         })
         .collect();
-    OnlineReport {
+    Ok(OnlineReport {
         seed,
         rounds,
+        limits,
         strategies: rows,
-    }
+    })
 }
 
-/// The online report as a plain-text table.
-pub fn render(report: &OnlineReport) -> String {
-    use std::fmt::Write as _;
-    let mut out = format!(
-        "Tactician reproduce --protocol online: {CONSISTENT} consistent, {UNRELIABLE_EACH} \
-         answer-biased and {UNRELIABLE_EACH} random users, {} rounds, seed {}\n\n",
-        report.rounds, report.seed
-    );
-    let _ = writeln!(
-        out,
-        "{:<14} {:>10} {:>14} {:>15} {:>18} {:>14} {:>14}",
-        "strategy",
-        "agreement",
-        "last 100",
-        "final accuracy",
-        "consistent passed",
-        "biased passed",
-        "random passed"
-    );
-    for row in &report.strategies {
-        let passed = |kind: &str| {
-            row.passed
-                .iter()
-                .find(|(k, _)| k == kind)
-                .map_or(0.0, |(_, v)| *v)
-        };
-        let _ = writeln!(
-            out,
-            "{:<14} {:>10.3} {:>14.3} {:>15.3} {:>18.2} {:>14.2} {:>14.2}",
-            row.strategy,
-            row.agreement,
-            row.agreement_last_100,
-            row.final_accuracy,
-            passed("consistent"),
-            passed("biased"),
-            passed("random")
-        );
-    }
-    out
-}
+mod render;
+pub use render::render;
 
 #[cfg(test)]
 mod tests;

@@ -39,3 +39,4 @@ mod replicas;
 mod reproduce;
 mod slow_clients;
 mod timeouts;
+mod tls;

@@ -61,7 +61,7 @@ fn paper_members_vote_as_their_networks_decide() {
             Policy::from_slice(&w).unwrap()
         })
         .collect();
-    let members: Vec<Model> = networks.iter().map(|p| Model::Paper(*p)).collect();
+    let members: Vec<Model> = networks.iter().map(|p| Model::paper(*p)).collect();
     let ensemble = Ensemble::new(members[0].clone(), &members).unwrap();
     let mut checked = 0;
     for x in contexts(2_000, 3) {

@@ -6,7 +6,7 @@ use std::cell::Cell;
 
 fn candidate(validation_accuracy: f64) -> Result<Fitted, TrainError> {
     Ok(Fitted {
-        model: Model::Paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
+        model: Model::paper(Policy::from_slice(&[0.0; Policy::PARAMS]).unwrap()),
         report: TrainingReport {
             steps: 1000,
             stop_reason: StopReason::Converged,

@@ -58,7 +58,7 @@ impl Learner for PaperLearner {
 
 fn fitted(trained: Trained) -> Fitted {
     Fitted {
-        model: Model::Paper(trained.policy),
+        model: Model::paper(trained.policy),
         report: trained.report,
     }
 }

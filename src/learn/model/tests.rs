@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 #[test]
 fn a_paper_model_keeps_the_networks_serialised_form() {
     let policy = Policy::init(&mut ChaCha8Rng::seed_from_u64(3));
-    let model = Model::Paper(policy);
+    let model = Model::paper(policy);
     let text = serde_json::to_string(&model).unwrap();
     assert_eq!(text, serde_json::to_string(&policy).unwrap());
     let back: Model = serde_json::from_str(&text).unwrap();

@@ -146,7 +146,7 @@ fn the_paper_method_is_todays_trainer_bit_for_bit() {
     let selected = select(&events, &SelectionSettings::paper(hp, 0.2), 99, None).unwrap();
     let (training, validation) = split_feedback(&events, 0.2);
     let direct = train(&training, &validation, &hp, 99).unwrap();
-    assert_eq!(selected.model, Model::Paper(direct.policy));
+    assert_eq!(selected.model, Model::paper(direct.policy));
     assert_eq!(selected.report.steps, direct.report.steps);
     assert_eq!(selected.report.curve, direct.report.curve);
     assert_eq!(

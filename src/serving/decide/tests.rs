@@ -77,7 +77,7 @@ fn no_decision_crosses_the_envelope_and_without_it_the_same_cases_would() {
         let weights: Vec<f64> = (0..Policy::PARAMS)
             .map(|_| rng.random_range(-3.0..3.0))
             .collect();
-        Model::Paper(Policy::from_slice(&weights).unwrap())
+        Model::paper(Policy::from_slice(&weights).unwrap())
     };
     let policies: Vec<Option<Model>> = (0..200)
         .map(|i| {

@@ -12,7 +12,14 @@ fn additive() -> SelectionSettings {
 
 #[test]
 fn epsilon_is_agreed_with_more_than_the_coin() {
-    let report = run(3, 80, &additive(), &[("uniform", 1.0), ("epsilon", 0.1)]);
+    let report = run(
+        3,
+        80,
+        &additive(),
+        &[("uniform", 1.0), ("epsilon", 0.1)],
+        Limits::default(),
+    )
+    .unwrap();
     let [uniform, epsilon] = [&report.strategies[0], &report.strategies[1]];
     assert!((uniform.agreement - 0.5).abs() < 0.06, "{uniform:?}");
     assert!(epsilon.agreement > uniform.agreement + 0.1, "{epsilon:?}");
@@ -33,6 +40,7 @@ fn a_user_run_repeats_bit_for_bit_and_users_are_of_every_kind() {
             envelope: Envelope::OFF,
         },
         explore: true,
+        limits: Limits::default(),
     };
     let (once, p1) = follow_all(&users[..4], 5, 60, &run);
     let (again, p2) = follow_all(&users[..4], 5, 60, &run);
@@ -43,4 +51,43 @@ fn a_user_run_repeats_bit_for_bit_and_users_are_of_every_kind() {
     }
     let (once, again) = (&once[1], &again[1]);
     assert_eq!(once.passed, again.passed);
+}
+
+#[test]
+fn no_lane_change_is_served_inside_the_envelope_and_the_count_would_see_one() {
+    let limits = Limits {
+        min_rear_gap_m: 10.0,
+        min_rear_time_gap_s: 1.0,
+    };
+    let report = run(4, 40, &additive(), &[("uniform", 1.0)], limits).unwrap();
+    let row = &report.strategies[0];
+    assert_eq!(row.envelope_violations, 0, "{row:?}");
+    assert!(row.constrained > 0.1, "{row:?}");
+    // The same contexts with the envelope off, counted against the same limits.
+    let users = users();
+    let settings = additive();
+    let unguarded = Loop {
+        settings: &settings,
+        decisions: DecisionSettings {
+            exploration: Exploration::UNIFORM,
+            envelope: Envelope::OFF,
+        },
+        explore: true,
+        limits,
+    };
+    let (states, _) = follow_all(&users[..4], 4, 20, &unguarded);
+    assert!(states.iter().map(|s| s.violations).sum::<usize>() > 0);
+    assert!(
+        run(
+            4,
+            10,
+            &additive(),
+            &[],
+            Limits {
+                min_rear_gap_m: -1.0,
+                ..limits
+            }
+        )
+        .is_err()
+    );
 }

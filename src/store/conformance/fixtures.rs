@@ -100,7 +100,7 @@ pub fn demonstration(user: &str, id: &str, ms: i64) -> NewDemonstration {
 
 /// The paper's network with every parameter `w` (a value JSON keeps exactly: eighths).
 pub fn model(w: f64) -> Model {
-    Model::Paper(Policy::from_slice(&[w; Policy::PARAMS]).unwrap())
+    Model::paper(Policy::from_slice(&[w; Policy::PARAMS]).unwrap())
 }
 
 /// A training report with `accuracy` as its figures.
