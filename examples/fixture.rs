@@ -171,6 +171,9 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     for t in trainers {
         t.join().map_err(|_| "a trainer thread panicked")?;
     }
+    // The readers first, so that the writer's close is the last one, which folds the
+    // write-ahead log into the file: the fixture is then the one file.
+    store.close().await;
     drop(store);
     writer.await?;
     println!(

@@ -28,7 +28,7 @@ binaries=("$1" "$2")
 declare -a addresses server_pids
 for i in 0 1; do
     bin=${binaries[$i]}   # what start_server runs
-    cp "$fixture" "$work/s$i.db"
+    copy_database "$fixture" "$work/s$i.db"
     "$bin" migrate --database-url "sqlite://$work/s$i.db" > /dev/null
     TACTICIAN_ADMIN_TOKEN=$TOKEN start_server "s$i"
     until curl -sf "http://$address/readyz" | grep -q '"models_loaded":true'; do sleep 0.1; done

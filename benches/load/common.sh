@@ -10,6 +10,15 @@ pids=()
 cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done; rm -rf "$work"; }
 trap cleanup EXIT
 
+# copy_database SRC DEST — a SQLite database and its write-ahead log, if it has one (a writer
+# that exited without the last close leaves committed pages there); a log left beside DEST by
+# an earlier copy would otherwise be read with it.
+copy_database() {
+    rm -f "$2-wal" "$2-shm"
+    cp "$1" "$2"
+    if [ -f "$1-wal" ]; then cp "$1-wal" "$2-wal"; fi
+}
+
 build_release() {
     (cd "$load_root" && cargo build --release --locked --quiet)
 }

@@ -37,10 +37,7 @@ ensure_fixture() {
         (cd "$load_root" && cargo build --release --locked --quiet --example fixture)
         "$load_root/target/release/examples/fixture" "$fixture" "$USERS" 36 "$MODELS"
     fi
-    # A copy over a database whose WAL is still beside it would be read through that stale
-    # log (a server stopped uncleanly leaves one): away with it first.
-    rm -f "$work/subject.db-wal" "$work/subject.db-shm"
-    cp "$fixture" "$work/subject.db"
+    copy_database "$fixture" "$work/subject.db"
     # On disk before anything is timed: the first fsync of a server opening it would
     # otherwise wait for the whole copy to reach the disk.
     sync "$work/subject.db"

@@ -25,7 +25,7 @@ if [ ! -f "$fixture" ]; then
     (cd "$load_root" && cargo build --release --locked --quiet --example fixture)
     "$load_root/target/release/examples/fixture" "$fixture" "$USERS" 36
 fi
-cp "$fixture" "$work/ui.db"
+copy_database "$fixture" "$work/ui.db"
 "$bin" migrate --database-url "sqlite://$work/ui.db" > /dev/null
 # A fleet to look at: every user's ratio spread over [0, 1], a fifth of them gated, and 48
 # demonstrations on the paper's grid for the users evaluated.

@@ -117,7 +117,8 @@ impl Limits {
     fn crossed_by(&self, context: &crate::domain::context::Context) -> bool {
         let [_, rear_gap, rear_speed_kph] = context.values();
         rear_gap < self.min_rear_gap_m
-            || (rear_speed_kph > 0.0 && rear_gap < self.min_rear_time_gap_s * rear_speed_kph / 3.6)
+            || (rear_speed_kph > 0.0
+                && rear_gap / (rear_speed_kph / 3.6) < self.min_rear_time_gap_s)
     }
 }
 

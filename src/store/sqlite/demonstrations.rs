@@ -13,6 +13,10 @@ use crate::store::error::During;
 use crate::store::rows;
 use crate::store::{Appended, Change, Demonstrations, StoreError};
 
+/// The demonstrations of the users in a JSON array, user by user in the order stored.
+const DEMONSTRATIONS_SQL: &str = "SELECT user_id, front_gap_m, rear_gap_m, rear_speed_kph, action
+     FROM demonstrations WHERE user_id IN (SELECT value FROM json_each(?)) ORDER BY user_id, seq";
+
 /// Appends a demonstration, or tells a retry (the same fields) from a conflict.
 struct AppendDemonstration(NewDemonstration);
 
@@ -101,14 +105,11 @@ impl Demonstrations for SqliteStore {
         users: &[UserId],
     ) -> Result<Vec<(UserId, Vec<Demonstration>)>, StoreError> {
         let ids = rows::to_json(&users.iter().map(UserId::as_str).collect::<Vec<_>>());
-        let rows = sqlx::query(
-            "SELECT user_id, front_gap_m, rear_gap_m, rear_speed_kph, action FROM demonstrations
-             WHERE user_id IN (SELECT value FROM json_each(?)) ORDER BY user_id, seq",
-        )
-        .bind(ids)
-        .fetch_all(&self.pool)
-        .await
-        .during("reading demonstrations")?;
+        let rows = sqlx::query(DEMONSTRATIONS_SQL)
+            .bind(ids)
+            .fetch_all(&self.pool)
+            .await
+            .during("reading demonstrations")?;
         rows::demonstrations_by_user(users, &rows)
     }
     async fn users_with_demonstrations(&self, limit: u32) -> Result<Vec<UserId>, StoreError> {
@@ -119,5 +120,25 @@ impl Demonstrations for SqliteStore {
                 .await
                 .during("listing users with demonstrations")?;
         rows.iter().map(|r| rows::user_id(r, "user_id")).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::DEMONSTRATIONS_SQL;
+    use crate::store::sqlite::test_support::{query_plan, temp_store};
+
+    /// The evaluation reads 200 users' test sets at once: by index, in its order, no sort.
+    #[tokio::test]
+    async fn reading_test_sets_seeks_each_user_and_sorts_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _writer) = temp_store(&dir).await;
+        let plan = query_plan(&store, "", DEMONSTRATIONS_SQL).await;
+        assert!(
+            plan.iter()
+                .any(|s| s.starts_with("SEARCH demonstrations USING INDEX demonstrations_by_user")),
+            "{plan:#?}"
+        );
+        assert!(!plan.iter().any(|s| s.contains("TEMP B-TREE")), "{plan:#?}");
     }
 }
