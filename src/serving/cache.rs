@@ -19,10 +19,6 @@ use crate::store::{Change, ChangeSink};
 
 /// What the cache knows about a user's personal model.
 #[derive(Debug, Clone, PartialEq)]
-#[expect(
-    clippy::large_enum_variant,
-    reason = "a short-lived copy out of the lock"
-)]
 pub enum Lookup {
     /// The published model.
     Hit(ServedPolicy),
