@@ -53,3 +53,30 @@ fn the_comparison_finds_a_changed_value_and_a_missing_key() {
     let missing: Value = serde_json::json!({"a": [1.0, {"b": 0.5}]});
     assert_eq!(covers(&pinned, &missing, "").unwrap_err(), "/c is missing");
 }
+
+#[test]
+fn the_envelope_limits_are_refused_outside_the_online_protocol() {
+    for args in [
+        &["reproduce", "--seeds", "1", "--min-rear-gap-m", "10"][..],
+        &[
+            "reproduce",
+            "--protocol",
+            "drift",
+            "--min-rear-time-gap-s",
+            "1",
+        ][..],
+        &["reproduce", "--protocol", "online", "--min-rear-gap-m=-1"][..],
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_tactician"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains("--min-rear-gap-m") || stderr.contains("--min-rear-time-gap-s"),
+            "{args:?}: {stderr}"
+        );
+        assert!(out.stdout.is_empty(), "{args:?}: nothing is reproduced");
+    }
+}
