@@ -102,26 +102,6 @@ pub struct OnlineReport {
     pub strategies: Vec<StrategyRow>,
 }
 
-/// The safety envelope's limits (`--min-rear-gap-m`, `--min-rear-time-gap-s`; 0 is off).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct Limits {
-    /// Least rear gap for a lane change, m.
-    pub min_rear_gap_m: f64,
-    /// Least rear time gap at the rear car's speed, s.
-    pub min_rear_time_gap_s: f64,
-}
-
-impl Limits {
-    /// Whether a lane change in `context` crosses a limit: the rule as documented, written
-    /// apart from [`Envelope::check`] so that the count checks it.
-    fn crossed_by(&self, context: &crate::domain::context::Context) -> bool {
-        let [_, rear_gap, rear_speed_kph] = context.values();
-        rear_gap < self.min_rear_gap_m
-            || (rear_speed_kph > 0.0
-                && rear_gap / (rear_speed_kph / 3.6) < self.min_rear_time_gap_s)
-    }
-}
-
 /// One user part-way: their events, published model and answers so far.
 #[derive(Clone)]
 struct UserState {
@@ -394,7 +374,9 @@ pub fn run(
     })
 }
 
+mod limits;
 mod render;
+pub use limits::Limits;
 pub use render::render;
 
 #[cfg(test)]
