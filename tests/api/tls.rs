@@ -105,16 +105,18 @@ async fn sslmode_encrypts_the_connections_and_verifies_the_servers_certificate()
 
     // Verification: the self-signed certificate is trusted only when named as the root, and
     // only for the name it carries (localhost, not 127.0.0.1).
-    let on_localhost = db.url.replacen("127.0.0.1", "localhost", 1);
-    assert_ne!(
-        on_localhost, db.url,
-        "the test server is named by 127.0.0.1"
-    );
+    let (on_localhost, on_address) = if db.url.contains("127.0.0.1") {
+        (db.url.replacen("127.0.0.1", "localhost", 1), db.url.clone())
+    } else if db.url.contains("localhost") {
+        (db.url.clone(), db.url.replacen("localhost", "127.0.0.1", 1))
+    } else {
+        panic!("the test server must be this machine's, as localhost or 127.0.0.1");
+    };
     let (ok, stderr) = migrate(&with_parameters(&on_localhost, "sslmode=verify-full"));
     assert!(!ok);
     assert!(stderr.contains("invalid peer certificate"), "{stderr}");
     let rooted = format!("sslmode=verify-full&sslrootcert={certificate}");
-    let (ok, stderr) = migrate(&with_parameters(&db.url, &rooted));
+    let (ok, stderr) = migrate(&with_parameters(&on_address, &rooted));
     assert!(!ok);
     assert!(
         stderr.contains("not valid for name \"127.0.0.1\""),
