@@ -119,17 +119,7 @@ fn main() -> std::process::ExitCode {
         Err(e) => {
             // The causes too: "database unavailable while connecting" alone does not say
             // that the server's certificate was refused.
-            let mut text = format!("tactician: {e}");
-            let mut source = e.source();
-            while let Some(cause) = source {
-                let cause_text = cause.to_string();
-                if !text.ends_with(&cause_text) {
-                    text.push_str(": ");
-                    text.push_str(&cause_text);
-                }
-                source = cause.source();
-            }
-            eprintln!("{text}");
+            eprintln!("tactician: {}", tactician::store::error::chain_of(&*e));
             std::process::ExitCode::FAILURE
         }
     }

@@ -62,15 +62,24 @@ impl StoreError {
 
     /// The error and each of its sources, joined: what a log line or a 5xx detail says.
     pub fn chain(&self) -> String {
-        let mut text = self.to_string();
-        let mut source = std::error::Error::source(self);
-        while let Some(e) = source {
-            text.push_str(": ");
-            text.push_str(&e.to_string());
-            source = e.source();
-        }
-        text
+        chain_of(self)
     }
+}
+
+/// `error` and each of its sources, joined by ": ", a source left out where the text so far
+/// already ends with it (sqlx's I/O error writes its source into its own message).
+pub fn chain_of(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        let cause_text = cause.to_string();
+        if !text.ends_with(&cause_text) {
+            text.push_str(": ");
+            text.push_str(&cause_text);
+        }
+        source = cause.source();
+    }
+    text
 }
 
 /// A driver error met by code that does not say what it was doing; the store's methods name
@@ -124,6 +133,13 @@ mod tests {
         assert!(
             e.chain()
                 .starts_with("database unavailable while appending feedback: ")
+        );
+        let io = StoreError::from(sqlx::Error::Io(std::io::Error::other("connection reset")));
+        assert_eq!(
+            io.chain(),
+            "database unavailable while accessing the database: \
+             error communicating with database: connection reset",
+            "a source its parent already wrote is not written again"
         );
         let batch = StoreError::Batch(Arc::new(StoreError::corrupt("bad row")));
         assert!(batch.is_corrupt());
