@@ -187,14 +187,7 @@ impl Model {
                     lane_change: sigmoid(z),
                     lane_keep: sigmoid(-z),
                 };
-                (
-                    if z > 0.0 {
-                        Action::LaneChange
-                    } else {
-                        Action::LaneKeep
-                    },
-                    scores,
-                )
+                (logit_arm(z), scores)
             }
             Self::Blend(b) => {
                 let p = blend(
@@ -239,13 +232,7 @@ impl Model {
     pub fn decide_normalised(&self, x: &[f64; N_FEATURES]) -> Action {
         match self {
             Self::Paper(p) => p.decide_normalised(x),
-            Self::Logistic(m) => {
-                if m.logit(x) > 0.0 {
-                    Action::LaneChange
-                } else {
-                    Action::LaneKeep
-                }
-            }
+            Self::Logistic(m) => logit_arm(m.logit(x)),
             Self::Blend(_) => self.evaluate_normalised(x).0,
             Self::Ensemble(e) => e.model.decide_normalised(x),
         }
@@ -255,13 +242,7 @@ impl Model {
     /// logistic model's is a dot product with the row computed once for every model.
     pub fn decide_prepared(&self, c: &Prepared) -> Action {
         match self {
-            Self::Logistic(m) => {
-                if c.row(m.basis).dot(&m.weights) > 0.0 {
-                    Action::LaneChange
-                } else {
-                    Action::LaneKeep
-                }
-            }
+            Self::Logistic(m) => logit_arm(c.row(m.basis).dot(&m.weights)),
             Self::Ensemble(e) => e.model.decide_prepared(c),
             Self::Paper(_) | Self::Blend(_) => self.decide_normalised(&c.x),
         }
@@ -270,6 +251,15 @@ impl Model {
     /// The decision for a context.
     pub fn decide(&self, context: &Context) -> Action {
         self.decide_normalised(&context.normalised())
+    }
+}
+
+/// A logistic model's arm for its logit: `lane_change` above 0, a tie to `lane_keep`.
+fn logit_arm(z: f64) -> Action {
+    if z > 0.0 {
+        Action::LaneChange
+    } else {
+        Action::LaneKeep
     }
 }
 
